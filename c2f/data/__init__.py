@@ -1,0 +1,1 @@
+"""Data: the labels table, readers of the raw 7-Scenes and Cambridge layouts, the synthetic renderer and the torch Dataset."""
