@@ -1,0 +1,216 @@
+"""The labels table: the authors' CSV format, read with validation and written back.
+
+One row per image::
+
+    scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4
+    chess,train,seq-01,chess/seq-01/frame-000000.color.png,0.12,-0.5,0.9,0.98,0.01,0.2,-0.03
+
+``img_path`` is relative to a data root given separately, ``t`` is the camera centre in world
+coordinates and ``q = (q1, q2, q3, q4) = (w, x, y, z)`` the camera orientation (camera-to-world
+for 7-Scenes; Cambridge copies its files' world-to-camera quaternion, as the authors do).
+
+Every problem is reported with the file and the line (the header is line 1), when the file is
+read: nothing is skipped. Quaternions are normalised on reading (Cambridge's are not unit);
+their sign is kept.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from c2f.errors import C2FError
+
+COLUMNS = ("scene", "split", "seq", "img_path", "t1", "t2", "t3", "q1", "q2", "q3", "q4")
+POSITION_COLUMNS = ("t1", "t2", "t3")
+ORIENTATION_COLUMNS = ("q1", "q2", "q3", "q4")
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class Labels:
+    """Columns of a labels file as arrays; ``line_numbers`` point back into ``source``."""
+
+    scene: list[str]
+    split: list[str]
+    seq: list[str]
+    img_path: list[str]
+    position: np.ndarray  # N×3, metres
+    orientation: np.ndarray  # N×4, unit quaternions (w, x, y, z)
+    source: str = "<labels>"
+    line_numbers: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self):
+        self.position = np.asarray(self.position, dtype=np.float64).reshape(-1, 3)
+        self.orientation = np.asarray(self.orientation, dtype=np.float64).reshape(-1, 4)
+        if self.line_numbers is None:
+            self.line_numbers = np.arange(2, len(self.scene) + 2)
+        self.line_numbers = np.asarray(self.line_numbers, dtype=np.int64)
+        lengths = {len(self.scene), len(self.split), len(self.seq), len(self.img_path),
+                   len(self.position), len(self.orientation), len(self.line_numbers)}
+        if len(lengths) != 1:
+            raise ValueError(f"label columns differ in length: {sorted(lengths)}")
+
+    def __len__(self) -> int:
+        return len(self.scene)
+
+    @property
+    def scene_names(self) -> list[str]:
+        """Sorted unique scene names: scene index i is ``scene_names[i]``, as in the authors' code."""
+        return sorted(set(self.scene))
+
+    @property
+    def poses(self) -> np.ndarray:
+        """N×7 ``[t, q]``."""
+        return np.concatenate([self.position, self.orientation], axis=1)
+
+    def where(self, row: int) -> str:
+        """``"file, line N"`` for row ``row`` (0-based), for error messages."""
+        return f"{self.source}, line {int(self.line_numbers[row])}"
+
+    def scene_ids(self, scene_names: list[str] | None = None) -> np.ndarray:
+        """Scene index of every row under ``scene_names`` (default: this table's own, sorted)."""
+        names = self.scene_names if scene_names is None else list(scene_names)
+        index = {name: i for i, name in enumerate(names)}
+        ids = np.empty(len(self), dtype=np.int64)
+        for row, scene in enumerate(self.scene):
+            if scene not in index:
+                raise C2FError(f"{self.where(row)}: scene '{scene}' is not one of the model's scenes {names}")
+            ids[row] = index[scene]
+        return ids
+
+    def subset(self, rows) -> "Labels":
+        """The rows selected by a boolean mask or an index array, in that order."""
+        rows = np.asarray(rows)
+        if rows.dtype == bool:
+            rows = np.nonzero(rows)[0]
+        pick = lambda column: [column[i] for i in rows]  # noqa: E731
+        return Labels(pick(self.scene), pick(self.split), pick(self.seq), pick(self.img_path),
+                      self.position[rows], self.orientation[rows], self.source, self.line_numbers[rows])
+
+    def select(self, split: str | None = None, scenes=None) -> "Labels":
+        """Rows of one split and/or some scenes. A requested scene without rows is an error."""
+        mask = np.ones(len(self), dtype=bool)
+        if split is not None:
+            if split not in SPLITS:
+                raise C2FError(f"unknown split '{split}': expected one of {', '.join(SPLITS)}")
+            mask &= np.array([s == split for s in self.split], dtype=bool)
+        if scenes is not None:
+            scenes = list(scenes)
+            wanted = set(scenes)
+            mask &= np.array([s in wanted for s in self.scene], dtype=bool)
+            present = {self.scene[i] for i in np.nonzero(mask)[0]}
+            empty = [s for s in scenes if s not in present]
+            if empty:
+                what = f" in split '{split}'" if split else ""
+                raise C2FError(f"{self.source}: no rows for scene(s) {', '.join(empty)}{what}")
+        return self.subset(mask)
+
+    @staticmethod
+    def concatenate(tables: list["Labels"], source: str = "<labels>") -> "Labels":
+        return Labels(
+            [s for t in tables for s in t.scene], [s for t in tables for s in t.split],
+            [s for t in tables for s in t.seq], [s for t in tables for s in t.img_path],
+            np.concatenate([t.position for t in tables]) if tables else np.zeros((0, 3)),
+            np.concatenate([t.orientation for t in tables]) if tables else np.zeros((0, 4)),
+            source,
+            np.concatenate([t.line_numbers for t in tables]) if tables else np.zeros(0, np.int64),
+        )
+
+
+def read_labels(path, split: str | None = None, scenes=None) -> Labels:
+    """Read and validate a labels CSV; optionally keep one split and some scenes.
+
+    Raises :class:`C2FError` naming the file, line and field for: a missing file, a missing
+    column, a short row, a non-numeric / NaN / infinite number, a zero-norm quaternion, an
+    unknown split, an empty scene name or image path, and a requested scene without rows.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise C2FError(f"{path}: labels file not found")
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.reader(handle))
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        raise C2FError(f"{path}: cannot read labels file ({error})") from None
+    if not rows:
+        raise C2FError(f"{path}: labels file is empty (expected the header {','.join(COLUMNS)})")
+    header = [name.strip() for name in rows[0]]
+    missing = [name for name in COLUMNS if name not in header]
+    if missing:
+        raise C2FError(f"{path}, line 1: missing column(s) {', '.join(missing)}; "
+                       f"the header must contain {','.join(COLUMNS)}")
+    column_index = {name: header.index(name) for name in COLUMNS}
+
+    scene, split_column, seq, img_path, numbers, line_numbers = [], [], [], [], [], []
+    for line, row in enumerate(rows[1:], start=2):
+        if not row or all(not cell.strip() for cell in row):
+            continue  # blank lines carry no row (a trailing newline, say)
+        if len(row) < len(header):
+            raise C2FError(f"{path}, line {line}: {len(row)} fields, the header has {len(header)}")
+        cell = {name: row[i].strip() for name, i in column_index.items()}
+        for name in ("scene", "img_path"):
+            if not cell[name]:
+                raise C2FError(f"{path}, line {line}, field '{name}': empty")
+        if cell["split"] not in SPLITS:
+            raise C2FError(f"{path}, line {line}, field 'split': unknown split '{cell['split']}' "
+                           f"(expected one of {', '.join(SPLITS)})")
+        values = []
+        for name in POSITION_COLUMNS + ORIENTATION_COLUMNS:
+            try:
+                value = float(cell[name])
+            except ValueError:
+                raise C2FError(f"{path}, line {line}, field '{name}': '{cell[name]}' is not a number") from None
+            if not math.isfinite(value):
+                raise C2FError(f"{path}, line {line}, field '{name}': value {cell[name]} is not finite")
+            values.append(value)
+        if math.sqrt(sum(v * v for v in values[3:])) < 1e-8:
+            raise C2FError(f"{path}, line {line}, fields 'q1'..'q4': zero-norm quaternion")
+        scene.append(cell["scene"])
+        split_column.append(cell["split"])
+        seq.append(cell["seq"])
+        img_path.append(cell["img_path"])
+        numbers.append(values)
+        line_numbers.append(line)
+
+    numbers = np.array(numbers, dtype=np.float64).reshape(-1, 7)
+    orientation = numbers[:, 3:]
+    orientation = orientation / np.linalg.norm(orientation, axis=1, keepdims=True)
+    labels = Labels(scene, split_column, seq, img_path, numbers[:, :3], orientation, str(path),
+                    np.array(line_numbers, dtype=np.int64))
+    if len(labels) == 0:
+        raise C2FError(f"{path}: no rows after the header")
+    if split is not None or scenes is not None:
+        labels = labels.select(split=split, scenes=scenes)
+    return labels
+
+
+def write_labels(labels: Labels, path) -> Path:
+    """Write the authors' CSV. Numbers use Python's shortest round-trip form, so reading the
+    file back gives the same floats and the same input always gives the same bytes."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle, lineterminator="\n")
+        writer.writerow(COLUMNS)
+        for i in range(len(labels)):
+            writer.writerow([labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]]
+                            + [repr(float(v)) for v in labels.position[i]]
+                            + [repr(float(v)) for v in labels.orientation[i]])
+    return path
+
+
+def check_images_exist(labels: Labels, data_root) -> None:
+    """Raise one error listing every row whose image file is missing under ``data_root``."""
+    root = Path(data_root)
+    if not root.is_dir():
+        raise C2FError(f"{root}: data root is not a folder")
+    missing = [i for i, rel in enumerate(labels.img_path) if not (root / rel).is_file()]
+    if missing:
+        shown = "; ".join(f"{labels.where(i)}: {root / labels.img_path[i]}" for i in missing[:5])
+        more = f" (and {len(missing) - 5} more)" if len(missing) > 5 else ""
+        raise C2FError(f"{len(missing)} image(s) listed in {labels.source} are missing: {shown}{more}")

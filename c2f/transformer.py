@@ -1,0 +1,284 @@
+"""The DETR-style Transformer each branch of c2f-MS-Transformer runs, and its positional encoding.
+
+Each branch (position, orientation) turns a backbone feature map into one embedding per scene:
+
+- the *encoder* lets every feature-map cell attend to every other cell (self-attention), so each
+  cell's descriptor takes in the whole image;
+- the *decoder* starts from zeros, one slot per scene, and lets each slot look at the encoded
+  cells (cross-attention) through a learned *scene query*. The scene queries play the role of
+  DETR's object queries: they are added to the slots as positional encodings ("query
+  positions"), so slot i asks "what does the image say about scene i?".
+
+Every layer is pre-LayerNorm (normalise, transform, add back to the residual stream), which
+trains more stably than post-norm without a warm-up; because the residual stream is never
+normalised inside the stack, the encoder and the decoder each end with one LayerNorm.
+Positional encodings are added to queries and keys of every attention, never to the values:
+where a cell is decides who it listens to, but what it passes on is its content alone.
+
+Deviations from the authors' code (none changes the outputs for the same weights):
+
+- Batch-first tensors ``(B, N, d)`` instead of sequence-first ``(N, B, d)``.
+- Our own :class:`MultiHeadAttention` instead of ``nn.MultiheadAttention``, computed with
+  ``F.scaled_dot_product_attention`` (a fused kernel where one exists). It holds the same
+  parameters under the same names (``in_proj_weight`` 3d×d, ``in_proj_bias``, ``out_proj``), so
+  the authors' weights load unchanged.
+- Attention weights are computed only when asked for (``attention="mean"`` or ``"per_head"``),
+  as an extra matrix product beside the fused kernel: the outputs are bit-identical with and
+  without them, and nothing is spent when they are off. They are the softmax probabilities
+  before attention dropout (rows sum to 1), where ``nn.MultiheadAttention`` returns them after
+  dropout in training mode.
+- No padding masks: the authors pass DETR's ``NestedTensor`` masks, which are all False for a
+  batch of equal-sized images (the only kind their loaders produce), i.e. no masking at all.
+- Module names inside a layer say what they are (``cross_attn`` for ``multihead_attn``,
+  ``self_attn_norm`` / ``cross_attn_norm`` / ``feedforward_norm`` for ``norm1..3``,
+  ``feedforward.linear1/linear2`` for ``linear1/linear2``); ``c2f.official`` maps the keys.
+- The 2-D learned positional encoding lives here rather than in the backbone wrapper
+  (``backbone.1`` in the authors' checkpoints).
+"""
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+ATTENTION_MODES = (None, "mean", "per_head")
+
+
+def with_pos_embed(tensor, pos):
+    """Add a positional encoding when there is one (DETR's helper of the same name)."""
+    return tensor if pos is None else tensor + pos
+
+
+def _check_attention_mode(attention):
+    if attention not in ATTENTION_MODES:
+        raise ValueError(f"attention must be one of {ATTENTION_MODES}, got {attention!r}")
+
+
+class LearnedPositionalEncoding(nn.Module):
+    """A learned 2-D positional encoding: cell (row i, column j) -> ``[col_embed[j]; row_embed[i]]``.
+
+    Two tables of ``max_size`` × d/2 (50 in the authors' code: enough for a 400-pixel side at
+    stride 8). Each half of the d-vector says one coordinate, so d must be even. The authors share
+    one encoding between both branches; so does :class:`c2f.model.C2FMSTransformer`.
+    """
+
+    def __init__(self, d_model, max_size=50):
+        super().__init__()
+        if d_model % 2:
+            raise ValueError(f"d_model must be even for a 2-D positional encoding, got {d_model}")
+        self.max_size = max_size
+        self.row_embed = nn.Embedding(max_size, d_model // 2)
+        self.col_embed = nn.Embedding(max_size, d_model // 2)
+        nn.init.uniform_(self.row_embed.weight)
+        nn.init.uniform_(self.col_embed.weight)
+
+    def forward(self, height, width):
+        """(height * width, d): one row per cell in row-major order (what ``flatten(2)`` gives)."""
+        if height > self.max_size or width > self.max_size:
+            raise ValueError(
+                f"feature map {height}x{width} is larger than the positional encoding's "
+                f"{self.max_size}x{self.max_size} table; use smaller images"
+            )
+        device = self.row_embed.weight.device
+        columns = self.col_embed(torch.arange(width, device=device))  # (W, d/2)
+        rows = self.row_embed(torch.arange(height, device=device))  # (H, d/2)
+        grid = torch.cat(
+            [columns.unsqueeze(0).expand(height, width, -1), rows.unsqueeze(1).expand(height, width, -1)],
+            dim=-1,
+        )
+        return grid.reshape(height * width, -1)
+
+
+class MultiHeadAttention(nn.Module):
+    """Multi-head attention with ``nn.MultiheadAttention``'s parameters, on the fused kernel.
+
+    ``in_proj_weight`` stacks the query, key and value projections (3d × d), as PyTorch does, so
+    a state dict of ``nn.MultiheadAttention`` loads as is. Inputs are batch-first.
+    """
+
+    def __init__(self, d_model, heads, dropout=0.0):
+        super().__init__()
+        if d_model % heads:
+            raise ValueError(f"d_model {d_model} is not divisible by {heads} heads")
+        self.d_model = d_model
+        self.heads = heads
+        self.dropout = dropout
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * d_model, d_model))
+        self.in_proj_bias = nn.Parameter(torch.zeros(3 * d_model))
+        self.out_proj = nn.Linear(d_model, d_model)
+        # nn.MultiheadAttention's initialisation.
+        nn.init.xavier_uniform_(self.in_proj_weight)
+        nn.init.zeros_(self.out_proj.bias)
+
+    def _split_heads(self, x):
+        batch, length, _ = x.shape
+        return x.view(batch, length, self.heads, self.d_model // self.heads).transpose(1, 2)
+
+    def forward(self, query, key, value, attention=None):
+        """(B, Nq, d), (B, Nk, d), (B, Nk, d) -> (B, Nq, d) and the weights (or None).
+
+        ``attention``: None, "mean" (B, Nq, Nk) averaged over heads, or "per_head" (B, H, Nq, Nk).
+        """
+        w_q, w_k, w_v = self.in_proj_weight.chunk(3)
+        b_q, b_k, b_v = self.in_proj_bias.chunk(3)
+        q = self._split_heads(F.linear(query, w_q, b_q))
+        k = self._split_heads(F.linear(key, w_k, b_k))
+        v = self._split_heads(F.linear(value, w_v, b_v))
+        attended = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        batch, _, length, _ = attended.shape
+        output = self.out_proj(attended.transpose(1, 2).reshape(batch, length, self.d_model))
+        weights = None
+        if attention is not None:
+            # Computed beside the fused kernel, from the same q and k: the output is untouched.
+            weights = torch.softmax(q @ k.transpose(-2, -1) / math.sqrt(q.shape[-1]), dim=-1)
+            if attention == "mean":
+                weights = weights.mean(dim=1)
+        return output, weights
+
+
+class FeedForward(nn.Module):
+    """Linear -> GELU -> dropout -> Linear, applied to every token on its own."""
+
+    def __init__(self, d_model, hidden, dropout):
+        super().__init__()
+        self.linear1 = nn.Linear(d_model, hidden)
+        self.dropout = nn.Dropout(dropout)
+        self.linear2 = nn.Linear(hidden, d_model)
+
+    def forward(self, x):
+        return self.linear2(self.dropout(F.gelu(self.linear1(x))))
+
+
+class EncoderLayer(nn.Module):
+    """Pre-LN self-attention over the feature-map cells, then a feed-forward, both residual."""
+
+    def __init__(self, d_model, heads, feedforward, dropout):
+        super().__init__()
+        self.self_attn = MultiHeadAttention(d_model, heads, dropout)
+        self.self_attn_norm = nn.LayerNorm(d_model)
+        self.self_attn_dropout = nn.Dropout(dropout)
+        self.feedforward = FeedForward(d_model, feedforward, dropout)
+        self.feedforward_norm = nn.LayerNorm(d_model)
+        self.feedforward_dropout = nn.Dropout(dropout)
+
+    def forward(self, src, pos, attention=None):
+        x = self.self_attn_norm(src)
+        query = key = with_pos_embed(x, pos)
+        attended, weights = self.self_attn(query, key, x, attention)
+        src = src + self.self_attn_dropout(attended)
+        src = src + self.feedforward_dropout(self.feedforward(self.feedforward_norm(src)))
+        return src, weights
+
+
+class DecoderLayer(nn.Module):
+    """Pre-LN self-attention among the scene slots, cross-attention to the cells, feed-forward."""
+
+    def __init__(self, d_model, heads, feedforward, dropout):
+        super().__init__()
+        self.self_attn = MultiHeadAttention(d_model, heads, dropout)
+        self.self_attn_norm = nn.LayerNorm(d_model)
+        self.self_attn_dropout = nn.Dropout(dropout)
+        self.cross_attn = MultiHeadAttention(d_model, heads, dropout)
+        self.cross_attn_norm = nn.LayerNorm(d_model)
+        self.cross_attn_dropout = nn.Dropout(dropout)
+        self.feedforward = FeedForward(d_model, feedforward, dropout)
+        self.feedforward_norm = nn.LayerNorm(d_model)
+        self.feedforward_dropout = nn.Dropout(dropout)
+
+    def forward(self, tgt, memory, pos, query_pos, attention=None):
+        x = self.self_attn_norm(tgt)
+        query = key = with_pos_embed(x, query_pos)
+        attended, self_weights = self.self_attn(query, key, x, attention)
+        tgt = tgt + self.self_attn_dropout(attended)
+        x = self.cross_attn_norm(tgt)
+        attended, cross_weights = self.cross_attn(
+            with_pos_embed(x, query_pos), with_pos_embed(memory, pos), memory, attention
+        )
+        tgt = tgt + self.cross_attn_dropout(attended)
+        tgt = tgt + self.feedforward_dropout(self.feedforward(self.feedforward_norm(tgt)))
+        return tgt, self_weights, cross_weights
+
+
+def _stack_layers(weights, batch, reference):
+    """Per-layer weights -> one tensor with the layer axis second; an empty axis for 0 layers."""
+    if weights:
+        return torch.stack(weights, dim=1)
+    return reference.new_zeros((batch, 0))
+
+
+class Encoder(nn.Module):
+    """A stack of encoder layers and the final LayerNorm that pre-LN needs."""
+
+    def __init__(self, layers, d_model, heads, feedforward, dropout):
+        super().__init__()
+        self.layers = nn.ModuleList(EncoderLayer(d_model, heads, feedforward, dropout) for _ in range(layers))
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, src, pos, attention=None):
+        weights = []
+        for layer in self.layers:
+            src, layer_weights = layer(src, pos, attention)
+            weights.append(layer_weights)
+        return self.norm(src), weights if attention else None
+
+
+class Decoder(nn.Module):
+    """A stack of decoder layers and the final LayerNorm."""
+
+    def __init__(self, layers, d_model, heads, feedforward, dropout):
+        super().__init__()
+        self.layers = nn.ModuleList(DecoderLayer(d_model, heads, feedforward, dropout) for _ in range(layers))
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, tgt, memory, pos, query_pos, attention=None):
+        self_weights, cross_weights = [], []
+        for layer in self.layers:
+            tgt, layer_self, layer_cross = layer(tgt, memory, pos, query_pos, attention)
+            self_weights.append(layer_self)
+            cross_weights.append(layer_cross)
+        return self.norm(tgt), (self_weights, cross_weights) if attention else None
+
+
+class Transformer(nn.Module):
+    """Encoder over feature-map cells + decoder with one learned query per scene.
+
+    ``forward(src, pos, query_pos)``: ``src`` (B, N, d) the projected feature-map cells, ``pos``
+    (B or 1, N, d) their positional encoding, ``query_pos`` (S, d) or (B, S, d) the scene
+    queries. Returns (B, S, d), one embedding per scene, and the attention weights when asked
+    (``attention="mean"`` or ``"per_head"``): a dict of tensors with the layer axis second,
+    ``encoder_self`` (B, L, N, N), ``decoder_self`` (B, L, S, S), ``decoder_cross`` (B, L, S, N),
+    with a head axis after the layer axis for "per_head".
+    """
+
+    def __init__(self, d_model=256, heads=8, encoder_layers=6, decoder_layers=6, feedforward=256, dropout=0.1):
+        super().__init__()
+        self.d_model = d_model
+        self.heads = heads
+        self.encoder = Encoder(encoder_layers, d_model, heads, feedforward, dropout)
+        self.decoder = Decoder(decoder_layers, d_model, heads, feedforward, dropout)
+        self._reset_parameters()
+
+    def _reset_parameters(self):
+        # DETR (and the authors) initialise every matrix of the Transformer Xavier-uniform.
+        for parameter in self.parameters():
+            if parameter.dim() > 1:
+                nn.init.xavier_uniform_(parameter)
+
+    def forward(self, src, pos, query_pos, attention=None):
+        _check_attention_mode(attention)
+        batch = src.shape[0]
+        if query_pos.dim() == 2:
+            query_pos = query_pos.unsqueeze(0).expand(batch, -1, -1)
+        memory, encoder_weights = self.encoder(src, pos, attention)
+        tgt = torch.zeros_like(query_pos)
+        output, decoder_weights = self.decoder(tgt, memory, pos, query_pos, attention)
+        if attention is None:
+            return output, None
+        decoder_self, decoder_cross = decoder_weights
+        weights = {
+            "encoder_self": _stack_layers(encoder_weights, batch, src),
+            "decoder_self": _stack_layers(decoder_self, batch, src),
+            "decoder_cross": _stack_layers(decoder_cross, batch, src),
+        }
+        return output, weights
