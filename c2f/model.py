@@ -272,12 +272,8 @@ class C2FMSTransformer(nn.Module):
                 f"C2FMSTransformer in training mode selects by ground truth: pass {', '.join(missing)} "
                 "(one id per image), or call model.eval() to select by arg-max"
             )
-        as_index = lambda value, name: None if value is None else _as_index(value, batch, name, device)  # noqa: E731
-        return (
-            as_index(scene, "scene"),
-            as_index(position_cluster, "position_cluster"),
-            as_index(orientation_cluster, "orientation_cluster"),
-        )
+        given = (("scene", scene), ("position_cluster", position_cluster), ("orientation_cluster", orientation_cluster))
+        return tuple(None if value is None else _as_index(value, batch, name, device) for name, value in given)
 
     def forward(self, images, scene=None, position_cluster=None, orientation_cluster=None, return_attention=False):
         self._check_ground_truth(images.shape[0], images.device, scene, position_cluster, orientation_cluster)
