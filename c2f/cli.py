@@ -8,6 +8,7 @@ inside the commands so that ``--help`` answers at once.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -71,6 +72,39 @@ def _convert_official(args) -> None:
     print(f"wrote {out}")
 
 
+def _train(args) -> None:
+    from c2f.train import apply_overrides, load_preset, train
+
+    config = apply_overrides(load_preset(args.preset), args.set)
+    if args.no_progress:
+        config.progress = False
+    checkpoint = train(config, args.data, args.labels, args.out, val_labels_path=args.val, resume=args.resume)
+    print(f"checkpoint: {checkpoint}; metrics: {args.out / 'metrics.jsonl'}")
+
+
+def _evaluate(args) -> None:
+    from c2f.evaluate import evaluate_checkpoint, format_report
+
+    report = evaluate_checkpoint(args.checkpoint, args.data, args.labels, args.out, batch_size=args.batch_size,
+                                 split=args.split, progress=not args.no_progress)
+    print(format_report(report))
+    if args.out:
+        print(f"report: {args.out}; per-image predictions: {args.out.with_suffix('.predictions.csv')}")
+
+
+def _predict(args) -> None:
+    from c2f.evaluate import predict_images
+
+    for result in predict_images(args.checkpoint, args.images):
+        print(json.dumps(result))
+
+
+def _demo(args) -> None:
+    from c2f.demo import run_demo
+
+    run_demo(args.out, overrides=args.set, seed=args.seed)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m c2f",
@@ -119,6 +153,47 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--kx", type=int, default=None, help="position clusters (default: the checkpoint's)")
     convert.add_argument("--kq", type=int, default=None, help="orientation clusters (default: the checkpoint's)")
     convert.set_defaults(run=_convert_official)
+
+    train = commands.add_parser("train", help="train a model from a preset",
+                                description="Train c2f-MS-Transformer (or MS-Transformer with Kx=Kq=0) on the 'train' "
+                                            "rows of a labels file. Centroids are fitted on those rows and stored in "
+                                            "the checkpoint. Runs under torchrun for several processes.")
+    train.add_argument("--preset", default="tiny", help="tiny, 7scenes, cambridge, all, or a JSON file (default tiny)")
+    train.add_argument("--data", required=True, type=Path, help="data root: image paths in the labels are relative to it")
+    train.add_argument("--labels", required=True, type=Path, help="labels CSV; its 'train' rows are used")
+    train.add_argument("--val", type=Path, help="labels CSV for periodic validation (see --set validate_every=N)")
+    train.add_argument("--out", required=True, type=Path, help="run folder: last.pt, metrics.jsonl, config.json")
+    train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                       help="override a setting, e.g. --set epochs=5 --set model.d_model=128 (repeatable)")
+    train.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.set_defaults(run=_train)
+
+    evaluate = commands.add_parser("evaluate", help="per-scene median errors of a checkpoint",
+                                   description="Evaluate a checkpoint on a labels file; the model sees only the images "
+                                               "(it picks the scene and the clusters itself).")
+    evaluate.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint (last.pt or converted)")
+    evaluate.add_argument("--data", required=True, type=Path, help="data root")
+    evaluate.add_argument("--labels", required=True, type=Path, help="labels CSV to evaluate (all rows unless --split)")
+    evaluate.add_argument("--split", choices=["train", "val", "test"], help="only rows of this split")
+    evaluate.add_argument("--out", type=Path, help="REPORT.json to write (per-image predictions go beside it)")
+    evaluate.add_argument("--batch-size", type=int, default=32, help="images per forward pass (default 32)")
+    evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    evaluate.set_defaults(run=_evaluate)
+
+    predict = commands.add_parser("predict", help="scene and pose of image files",
+                                  description="Print one JSON line per image: image, scene, t [x, y, z], q [w, x, y, z].")
+    predict.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
+    predict.add_argument("images", nargs="+", type=Path, help="image files")
+    predict.set_defaults(run=_predict)
+
+    demo = commands.add_parser("demo", help="render, train, evaluate and plot on the tiny synthetic scenes",
+                               description="The whole method in a few CPU minutes: render the tiny synthetic scenes, "
+                                           "train the tiny preset, evaluate on held-out sequences, write figures.")
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
+    demo.add_argument("--seed", type=int, default=0, help="seed of the data and of training")
+    demo.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a tiny-preset setting")
+    demo.set_defaults(run=_demo)
     return parser
 
 

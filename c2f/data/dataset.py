@@ -1,0 +1,371 @@
+"""The torch ``Dataset`` over a labels table, and its image transforms (OpenCV and numpy only).
+
+An item is a dict::
+
+    image                3×crop×crop float32, RGB, ImageNet mean/std normalised
+    pose                 7 float32 [x, y, z, qw, qx, qy, qz]
+    scene                int64 index into ``dataset.scene_names``
+    position_cluster     int64 (only when centroids are given)
+    orientation_cluster  int64 (only when centroids are given)
+    index                int64 row of the labels table
+
+The transforms are the authors' torchvision pipelines, rewritten with OpenCV so the project
+does not depend on torchvision:
+
+* train: resize the shorter side to ``resize`` (256) → random ``crop`` (224) → colour jitter
+  (brightness, contrast, saturation 0.5, hue 0.2) → normalise;
+* test: resize → centre crop → normalise.
+
+Every random draw uses torch's generator (``torch.randint``, ``torch.rand``, ``torch.randperm``),
+so ``torch.manual_seed`` makes a run repeatable and DataLoader workers, which torch seeds one by
+one, draw different crops.
+
+Differences from the authors' (torchvision) pipeline, and why:
+
+* Resizing down uses ``cv2.INTER_AREA`` (an area average), up ``cv2.INTER_LINEAR``. torchvision
+  resizes PIL images with an antialiased bilinear filter; OpenCV's bilinear filter does not
+  antialias when shrinking, and the area filter is OpenCV's closest match. Pixels therefore
+  differ slightly (a few grey levels at edges); the geometry (output size, crop offsets) is
+  torchvision's exactly.
+* Colour jitter works on float images in [0, 1] and clips after each step; torchvision's PIL
+  path rounds to 8 bits after each step. The factors, their ranges and the random order of the
+  four steps follow torchvision's ``ColorJitter``.
+* Scene equalisation (:func:`equalized_indices`, :class:`EqualizedSceneSampler`) gives every
+  scene *exactly* as many draws per epoch as the largest scene has rows; the authors' dataset
+  gives equal counts only in expectation (see :func:`equalized_indices`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from c2f.data.labels import Labels, check_images_exist, read_labels
+from c2f.errors import C2FError
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+#: ITU-R 601 luma weights, as torchvision's ``rgb_to_grayscale`` uses them.
+GRAY_WEIGHTS = np.array([0.2989, 0.587, 0.114], dtype=np.float32)
+DEFAULT_JITTER = (0.5, 0.5, 0.5, 0.2)
+
+
+# ----------------------------------------------------------------------------- geometry of images
+
+def resized_size(height: int, width: int, size: int) -> tuple[int, int]:
+    """``(new_height, new_width)`` with the shorter side ``size`` (torchvision's ``Resize(int)``:
+    the longer side is ``int(size · long / short)``, truncated)."""
+    if width <= height:
+        return int(size * height / width), size
+    return size, int(size * width / height)
+
+
+def resize_shorter_side(image: np.ndarray, size: int) -> np.ndarray:
+    """Resize an H×W×C image so its shorter side is ``size`` pixels (area filter when shrinking)."""
+    height, width = image.shape[:2]
+    new_height, new_width = resized_size(height, width, size)
+    if (new_height, new_width) == (height, width):
+        return image
+    shrinking = new_height * new_width < height * width
+    interpolation = cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
+    return cv2.resize(image, (new_width, new_height), interpolation=interpolation)
+
+
+def _check_crop(image: np.ndarray, size: int) -> None:
+    height, width = image.shape[:2]
+    if height < size or width < size:
+        raise ValueError(f"cannot crop {size}×{size} from a {height}×{width} image")
+
+
+def center_crop(image: np.ndarray, size: int) -> np.ndarray:
+    """The central ``size``×``size`` window; offsets ``round((H − size) / 2)`` as torchvision's."""
+    _check_crop(image, size)
+    height, width = image.shape[:2]
+    top = int(round((height - size) / 2.0))
+    left = int(round((width - size) / 2.0))
+    return image[top:top + size, left:left + size]
+
+
+def random_crop(image: np.ndarray, size: int, generator: torch.Generator | None = None) -> np.ndarray:
+    """A ``size``×``size`` window at a uniformly random offset (top first, then left, as torchvision)."""
+    _check_crop(image, size)
+    height, width = image.shape[:2]
+    top = int(torch.randint(0, height - size + 1, (1,), generator=generator))
+    left = int(torch.randint(0, width - size + 1, (1,), generator=generator))
+    return image[top:top + size, left:left + size]
+
+
+# ----------------------------------------------------------------------------- colour jitter
+
+def grayscale(image: np.ndarray) -> np.ndarray:
+    """H×W×1 luma of an RGB float image."""
+    return (image @ GRAY_WEIGHTS)[..., None]
+
+
+def _blend(image: np.ndarray, other, factor: float) -> np.ndarray:
+    return np.clip(factor * image + (1.0 - factor) * other, 0.0, 1.0).astype(np.float32)
+
+
+def adjust_brightness(image: np.ndarray, factor: float) -> np.ndarray:
+    """Scale every value by ``factor`` (blend with black)."""
+    return _blend(image, 0.0, factor)
+
+
+def adjust_contrast(image: np.ndarray, factor: float) -> np.ndarray:
+    """Blend with the image's mean grey level (one number for the whole image)."""
+    return _blend(image, float(grayscale(image).mean()), factor)
+
+
+def adjust_saturation(image: np.ndarray, factor: float) -> np.ndarray:
+    """Blend with the image's own greyscale version (pixel by pixel)."""
+    return _blend(image, grayscale(image), factor)
+
+
+def adjust_hue(image: np.ndarray, shift: float) -> np.ndarray:
+    """Rotate every pixel's hue by ``shift`` turns (``0.5`` takes red to cyan), keeping S and V."""
+    if not -0.5 <= shift <= 0.5:
+        raise ValueError(f"hue shift must be in [-0.5, 0.5] turns, got {shift}")
+    hsv = cv2.cvtColor(np.ascontiguousarray(image, dtype=np.float32), cv2.COLOR_RGB2HSV)
+    hsv[..., 0] = np.mod(hsv[..., 0] + 360.0 * shift, 360.0)  # OpenCV's float hue is in degrees
+    return np.clip(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), 0.0, 1.0)
+
+
+class ColorJitter:
+    """torchvision-style colour jitter on RGB float images in [0, 1].
+
+    ``brightness``, ``contrast``, ``saturation`` = j draw a factor uniformly in
+    ``[max(0, 1 − j), 1 + j]``; ``hue`` = h draws a shift uniformly in ``[−h, h]`` turns
+    (``h <= 0.5``). The four adjustments run in a random order (``torch.randperm(4)``). A zero
+    component is skipped and draws no number, as in torchvision.
+    """
+
+    def __init__(self, brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0):
+        for name, value in (("brightness", brightness), ("contrast", contrast), ("saturation", saturation)):
+            if value < 0:
+                raise C2FError(f"colour jitter {name} must be >= 0, got {value}")
+        if not 0 <= hue <= 0.5:
+            raise C2FError(f"colour jitter hue must be in [0, 0.5], got {hue}")
+        self.ranges = [
+            (max(0.0, 1.0 - brightness), 1.0 + brightness) if brightness else None,
+            (max(0.0, 1.0 - contrast), 1.0 + contrast) if contrast else None,
+            (max(0.0, 1.0 - saturation), 1.0 + saturation) if saturation else None,
+            (-hue, hue) if hue else None,
+        ]
+        self.steps = [adjust_brightness, adjust_contrast, adjust_saturation, adjust_hue]
+
+    def draw(self, generator: torch.Generator | None = None) -> tuple[list[int], list[float | None]]:
+        """The order of the four steps and each step's factor (``None``: step skipped)."""
+        order = torch.randperm(4, generator=generator).tolist()
+        factors = []
+        for span in self.ranges:
+            if span is None:
+                factors.append(None)
+            else:
+                low, high = span
+                factors.append(low + (high - low) * float(torch.rand(1, generator=generator)))
+        return order, factors
+
+    def __call__(self, image: np.ndarray, generator: torch.Generator | None = None) -> np.ndarray:
+        order, factors = self.draw(generator)
+        for step in order:
+            if factors[step] is not None:
+                image = self.steps[step](image, factors[step])
+        return image
+
+
+# ----------------------------------------------------------------------------- normalisation
+
+def normalize(image: np.ndarray) -> torch.Tensor:
+    """H×W×3 RGB float image in [0, 1] → 3×H×W float32 tensor ``(x − mean) / std``."""
+    normalised = (np.asarray(image, dtype=np.float32) - IMAGENET_MEAN) / IMAGENET_STD
+    return torch.from_numpy(np.ascontiguousarray(normalised.transpose(2, 0, 1)))
+
+
+def denormalize(image_tensor) -> np.ndarray:
+    """3×H×W normalised image (tensor or array) → H×W×3 RGB uint8, for showing in notebooks."""
+    if isinstance(image_tensor, torch.Tensor):
+        image_tensor = image_tensor.detach().cpu().float().numpy()
+    image = np.asarray(image_tensor, dtype=np.float32)
+    if image.ndim != 3 or image.shape[0] != 3:
+        raise ValueError(f"denormalize takes a 3×H×W image, got shape {image.shape}")
+    rgb = image.transpose(1, 2, 0) * IMAGENET_STD + IMAGENET_MEAN
+    return np.clip(np.rint(rgb * 255.0), 0, 255).astype(np.uint8)
+
+
+class PoseTransform:
+    """The train (random crop + jitter) or test (centre crop) pipeline: RGB uint8 H×W×3 → 3×crop×crop."""
+
+    def __init__(self, train: bool, resize: int = 256, crop: int = 224, jitter=DEFAULT_JITTER):
+        if crop < 1 or resize < crop:
+            raise C2FError(f"image sizes: need 1 <= crop <= resize, got resize {resize}, crop {crop}")
+        if len(jitter) != 4:
+            raise C2FError(f"colour jitter needs 4 values (brightness, contrast, saturation, hue), got {jitter}")
+        self.train = bool(train)
+        self.resize = int(resize)
+        self.crop = int(crop)
+        self.jitter = ColorJitter(*jitter) if train else None
+
+    def __call__(self, image: np.ndarray, generator: torch.Generator | None = None) -> torch.Tensor:
+        image = resize_shorter_side(image, self.resize)
+        if self.train:
+            image = random_crop(image, self.crop, generator)
+        else:
+            image = center_crop(image, self.crop)
+        image = image.astype(np.float32) / 255.0
+        if self.jitter is not None:
+            image = self.jitter(image, generator)
+        return normalize(image)
+
+    def __repr__(self) -> str:
+        kind = "train" if self.train else "test"
+        return f"PoseTransform({kind}, resize={self.resize}, crop={self.crop})"
+
+
+def train_transform(resize: int = 256, crop: int = 224, jitter=DEFAULT_JITTER) -> PoseTransform:
+    return PoseTransform(True, resize, crop, jitter)
+
+
+def test_transform(resize: int = 256, crop: int = 224) -> PoseTransform:
+    return PoseTransform(False, resize, crop)
+
+
+test_transform.__test__ = False  # a factory, not a test: keep pytest from collecting it
+
+
+# ----------------------------------------------------------------------------- the dataset
+
+def read_rgb(path: Path) -> np.ndarray | None:
+    """H×W×3 RGB uint8 of an image file, or ``None`` when OpenCV cannot decode it."""
+    try:
+        data = np.fromfile(str(path), dtype=np.uint8)
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    except (OSError, cv2.error):
+        return None
+    if image is None:
+        return None
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+class PoseDataset(Dataset):
+    """Images and poses of a labels table under ``data_root``.
+
+    ``labels`` is a table or a CSV path (read with :func:`~c2f.data.labels.read_labels`);
+    ``split`` keeps one split. ``scene_names`` fixes the scene order, i.e. what ``scene`` index
+    means: by default the centroids' scene names when ``centroids`` are given (the model's
+    order), else the table's sorted unique names (the authors' convention). Every row's scene
+    must be among them. ``centroids`` (a :class:`c2f.clustering.Centroids`) add each row's
+    nearest position / orientation cluster. Every image file must exist when the dataset is made.
+    """
+
+    def __init__(self, labels: Labels | str | Path, data_root, train: bool, scene_names=None,
+                 centroids=None, resize: int = 256, crop: int = 224, color_jitter=DEFAULT_JITTER,
+                 split: str | None = None):
+        if isinstance(labels, Labels):
+            table = labels.select(split=split) if split is not None else labels
+        else:
+            table = read_labels(labels, split=split)
+        if len(table) == 0:
+            what = f" in split '{split}'" if split else ""
+            raise C2FError(f"{table.source}: no rows{what}")
+        if centroids is not None and scene_names is not None and list(scene_names) != centroids.scene_names:
+            raise C2FError(f"scene names {list(scene_names)} differ from the centroids' scene names "
+                           f"{centroids.scene_names}: scene indices would not match the centroids")
+        if scene_names is None:
+            scene_names = centroids.scene_names if centroids is not None else table.scene_names
+        self.labels = table
+        self.data_root = Path(data_root)
+        self.scene_names = list(scene_names)
+        self.scene_ids = table.scene_ids(self.scene_names)
+        check_images_exist(table, self.data_root)
+        self.poses = table.poses.astype(np.float32)
+        self.position_clusters = self.orientation_clusters = None
+        if centroids is not None:
+            from c2f.clustering import assign_clusters
+
+            self.position_clusters, self.orientation_clusters = assign_clusters(table, centroids)
+        self.transform = PoseTransform(train, resize, crop, color_jitter)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def load_image(self, row: int) -> np.ndarray:
+        """The row's image as RGB uint8; a file OpenCV cannot decode is a :class:`C2FError`."""
+        path = self.data_root / self.labels.img_path[row]
+        image = read_rgb(path)
+        if image is None:
+            raise C2FError(f"{self.labels.where(row)}: cannot read image {path} "
+                           f"(missing, unreadable or not an image OpenCV can decode)")
+        return image
+
+    def __getitem__(self, row: int) -> dict:
+        row = int(row)
+        item = {
+            "image": self.transform(self.load_image(row)),
+            "pose": torch.from_numpy(self.poses[row].copy()),
+            "scene": torch.tensor(self.scene_ids[row], dtype=torch.int64),
+        }
+        if self.position_clusters is not None:
+            item["position_cluster"] = torch.tensor(self.position_clusters[row], dtype=torch.int64)
+            item["orientation_cluster"] = torch.tensor(self.orientation_clusters[row], dtype=torch.int64)
+        item["index"] = torch.tensor(row, dtype=torch.int64)
+        return item
+
+
+# ----------------------------------------------------------------------------- scene equalisation
+
+def equalized_indices(scene_ids, generator: torch.Generator | None = None) -> np.ndarray:
+    """One epoch of row indices in which every scene present appears equally often.
+
+    With ``M`` the row count of the largest scene, each scene contributes ``M`` indices: all of
+    its own rows once, plus ``M − n`` more drawn from its rows at random — whole random passes
+    over the scene first, so no row repeats more than any other by more than one. The result
+    (``M × number of scenes`` indices, int64) is shuffled.
+
+    The authors' ``equalize_scenes`` has the same epoch length, ``M × scenes``, but fills the
+    extra indices one at a time: it picks a scene with probability proportional to its
+    shortfall ``M − n`` and then any of its rows, so scenes are equal only on average. Here the
+    counts are exact, which makes epochs comparable and the behaviour testable.
+    """
+    scene_ids = np.asarray(scene_ids, dtype=np.int64)
+    if scene_ids.ndim != 1 or len(scene_ids) == 0:
+        raise ValueError("equalized_indices needs a non-empty 1-D array of scene ids")
+    scenes = np.unique(scene_ids)
+    rows_of = [np.nonzero(scene_ids == scene)[0] for scene in scenes]
+    largest = max(len(rows) for rows in rows_of)
+    chosen = []
+    for rows in rows_of:
+        passes = -(-largest // len(rows))  # ceil
+        order = [rows[torch.randperm(len(rows), generator=generator).numpy()] for _ in range(passes - 1)]
+        chosen.append(np.concatenate([rows] + order)[:largest])
+    epoch = np.concatenate(chosen)
+    return epoch[torch.randperm(len(epoch), generator=generator).numpy()]
+
+
+class EqualizedSceneSampler(Sampler):
+    """A sampler that draws a fresh :func:`equalized_indices` epoch every time it is iterated.
+
+    Pass it to ``DataLoader(dataset, sampler=EqualizedSceneSampler(dataset.scene_ids))`` in
+    place of ``shuffle=True``. Without a ``generator`` each epoch seeds a private generator
+    from torch's global one, so ``torch.manual_seed`` fixes the sequence of epochs.
+    """
+
+    def __init__(self, scene_ids, generator: torch.Generator | None = None):
+        self.scene_ids = np.asarray(scene_ids, dtype=np.int64)
+        if self.scene_ids.ndim != 1 or len(self.scene_ids) == 0:
+            raise ValueError("EqualizedSceneSampler needs a non-empty 1-D array of scene ids")
+        self.generator = generator
+        self.epoch_length = len(np.unique(self.scene_ids)) * int(np.bincount(self.scene_ids).max())
+
+    def __len__(self) -> int:
+        return self.epoch_length
+
+    def __iter__(self):
+        generator = self.generator
+        if generator is None:
+            generator = torch.Generator()
+            generator.manual_seed(int(torch.empty((), dtype=torch.int64).random_().item()))
+        return iter(equalized_indices(self.scene_ids, generator).tolist())

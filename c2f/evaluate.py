@@ -1,0 +1,207 @@
+"""Evaluation and prediction: the paper's metrics, with the model seeing nothing but the image.
+
+Unlike the authors' test script, which takes the centroids of the scene named on the command
+line (and refits k-means on the *test* labels when no centroid file is given), the model here
+picks the scene itself and uses that scene's centroids stored in the checkpoint. A wrongly
+classified scene therefore costs what it would cost in deployment.
+
+Metrics per scene, as the paper's tables: median position error (m) and median orientation error
+(°, ``2·acos(|⟨q̂, q⟩|)``, never NaN); plus means, scene classification accuracy and the share of
+images within the usual thresholds. ``average`` is the mean of the per-scene values (the
+paper's "average" row), not a median over all images pooled.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from c2f.errors import C2FError
+from c2f.geometry import orientation_error_deg, position_error
+
+RECALL_THRESHOLDS = ((0.05, 5.0), (0.10, 10.0), (0.25, 2.0), (0.50, 5.0), (5.0, 10.0))
+
+
+def recall_name(metres: float, degrees: float) -> str:
+    return f"recall_{int(round(metres * 100))}cm_{int(round(degrees))}deg"
+
+
+def pose_metrics(predicted_pose, true_pose, predicted_scene, true_scene, scene_names) -> dict:
+    """Per-scene and averaged metrics of predictions (N×7 poses, N scene indices each)."""
+    predicted_pose = np.asarray(predicted_pose, dtype=np.float64)
+    true_pose = np.asarray(true_pose, dtype=np.float64)
+    predicted_scene = np.asarray(predicted_scene)
+    true_scene = np.asarray(true_scene)
+    bad = ~np.all(np.isfinite(predicted_pose), axis=1)
+    if bad.any():
+        raise C2FError(f"{int(bad.sum())} of {len(bad)} predicted poses are not finite (first at row "
+                       f"{int(np.nonzero(bad)[0][0])}); the model is broken, no metric computed")
+    position = position_error(predicted_pose[:, :3], true_pose[:, :3])
+    orientation = orientation_error_deg(predicted_pose[:, 3:], true_pose[:, 3:])
+    correct = predicted_scene == true_scene
+
+    def summary(rows: np.ndarray) -> dict:
+        values = {
+            "images": int(rows.sum()),
+            "median_position_m": float(np.median(position[rows])),
+            "median_orientation_deg": float(np.median(orientation[rows])),
+            "mean_position_m": float(np.mean(position[rows])),
+            "mean_orientation_deg": float(np.mean(orientation[rows])),
+            "scene_accuracy": float(np.mean(correct[rows])),
+        }
+        for metres, degrees in RECALL_THRESHOLDS:
+            values[recall_name(metres, degrees)] = float(np.mean((position[rows] <= metres) & (orientation[rows] <= degrees)))
+        return values
+
+    scenes = {}
+    for index, name in enumerate(scene_names):
+        rows = true_scene == index
+        if rows.any():
+            scenes[name] = summary(rows)
+    if not scenes:
+        raise C2FError("no images to evaluate")
+    average = {key: float(np.mean([s[key] for s in scenes.values()])) for key in next(iter(scenes.values())) if key != "images"}
+    average["images"] = int(len(true_scene))
+    return {"scenes": scenes, "average": average, "overall": summary(np.ones(len(true_scene), dtype=bool)),
+            "scene_accuracy": float(np.mean(correct)),
+            "position_error_m": position.tolist(), "orientation_error_deg": orientation.tolist()}
+
+
+@torch.inference_mode()
+def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False) -> dict:
+    """Run the model (eval mode, no ground truth given) over a :class:`PoseDataset`."""
+    model.eval()
+    device = next(model.parameters()).device
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    if progress:
+        from tqdm.auto import tqdm
+
+        loader = tqdm(loader, desc="evaluate", unit="batch", dynamic_ncols=True)
+    poses, scenes, true_poses, true_scenes, rows = [], [], [], [], []
+    seconds = 0.0
+    for batch in loader:
+        images = batch["image"].to(device)
+        start = time.perf_counter()
+        outputs = model(images)
+        seconds += time.perf_counter() - start
+        pose = outputs["pose"].float().cpu()
+        pose[:, 3:] = torch.nn.functional.normalize(pose[:, 3:], dim=1)
+        poses.append(pose)
+        scenes.append(outputs["scene"].cpu())
+        true_poses.append(batch["pose"])
+        true_scenes.append(batch["scene"])
+        rows.append(batch["index"])
+    count = sum(len(p) for p in poses)
+    return {"pose": torch.cat(poses).numpy(), "scene": torch.cat(scenes).numpy(),
+            "true_pose": torch.cat(true_poses).numpy(), "true_scene": torch.cat(true_scenes).numpy(),
+            "row": torch.cat(rows).numpy(), "ms_per_image": 1000.0 * seconds / max(count, 1),
+            "batch_size": batch_size}
+
+
+def evaluate_model(model, data_root, labels, scene_names, resize: int = 256, crop: int = 224,
+                   batch_size: int = 32, progress: bool = True, split: str | None = None) -> dict:
+    """Metrics of ``model`` on the rows of a labels file (or table)."""
+    from c2f.data.dataset import PoseDataset
+    from c2f.data.labels import Labels, read_labels
+
+    table = labels if isinstance(labels, Labels) else read_labels(labels)
+    if split is not None:
+        table = table.select(split=split)
+    dataset = PoseDataset(table, data_root, train=False, scene_names=scene_names, resize=resize, crop=crop)
+    predictions = predict_dataset(model, dataset, batch_size=batch_size, progress=progress)
+    report = pose_metrics(predictions["pose"], predictions["true_pose"], predictions["scene"],
+                          predictions["true_scene"], scene_names)
+    report["ms_per_image"] = predictions["ms_per_image"]
+    report["batch_size"] = batch_size
+    report["predictions"] = predictions
+    report["labels"] = table
+    return report
+
+
+def evaluate_checkpoint(checkpoint_path, data_root, labels_path, out_path=None, batch_size: int = 32,
+                        split: str | None = None, progress: bool = True) -> dict:
+    """Evaluate a c2f checkpoint; write ``REPORT.json`` and ``REPORT.predictions.csv`` beside it."""
+    from c2f.train import load_checkpoint, model_from_checkpoint
+
+    checkpoint = load_checkpoint(checkpoint_path)
+    model = model_from_checkpoint(checkpoint, str(checkpoint_path))
+    config = checkpoint["config"]
+    scene_names = list(checkpoint["scene_names"])
+    report = evaluate_model(model, data_root, labels_path, scene_names, resize=config.get("resize", 256),
+                            crop=config.get("crop", 224), batch_size=batch_size, progress=progress, split=split)
+    predictions, table = report.pop("predictions"), report.pop("labels")
+    report.pop("position_error_m")
+    report.pop("orientation_error_deg")
+    report.update({"checkpoint": str(checkpoint_path), "labels": str(labels_path), "scene_names": scene_names})
+    if out_path is not None:
+        out_path = Path(out_path)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(json.dumps(report, indent=1) + "\n")
+        write_predictions(predictions, table, scene_names, out_path.with_suffix(".predictions.csv"))
+    return report
+
+
+def write_predictions(predictions: dict, table, scene_names, path) -> Path:
+    """One row per image: true and predicted scene and pose, and both errors."""
+    position = position_error(predictions["pose"][:, :3], predictions["true_pose"][:, :3])
+    orientation = orientation_error_deg(predictions["pose"][:, 3:], predictions["true_pose"][:, 3:])
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle, lineterminator="\n")
+        writer.writerow(["img_path", "scene", "predicted_scene", "t1", "t2", "t3", "q1", "q2", "q3", "q4",
+                         "position_error_m", "orientation_error_deg"])
+        for i, row in enumerate(predictions["row"]):
+            writer.writerow([table.img_path[row], scene_names[predictions["true_scene"][i]],
+                             scene_names[predictions["scene"][i]]]
+                            + [f"{v:.6f}" for v in predictions["pose"][i]]
+                            + [f"{position[i]:.6f}", f"{orientation[i]:.6f}"])
+    return Path(path)
+
+
+def format_report(report: dict) -> str:
+    """The paper-style table: per-scene median errors, their average over scenes, then the rest."""
+    lines = [f"{'scene':<22}{'images':>7}{'median m':>10}{'median °':>10}{'mean m':>9}{'mean °':>9}{'scene acc':>11}"]
+    rows = list(report["scenes"].items()) + [("average", report["average"])]
+    for name, values in rows:
+        if name == "average":
+            lines.append("-" * len(lines[0]))
+        lines.append(f"{name:<22}{values['images']:>7}{values['median_position_m']:>10.3f}"
+                     f"{values['median_orientation_deg']:>10.2f}{values['mean_position_m']:>9.3f}"
+                     f"{values['mean_orientation_deg']:>9.2f}{values['scene_accuracy']:>11.3f}")
+    recalls = ", ".join(f"{int(m * 100)} cm/{d:g}°: {report['overall'][recall_name(m, d)]:.3f}"
+                        for m, d in RECALL_THRESHOLDS)
+    lines.append(f"recall (all images) {recalls}")
+    lines.append(f"scene accuracy {report['scene_accuracy']:.3f}; inference {report['ms_per_image']:.1f} ms/image "
+                 f"(batch {report['batch_size']})")
+    return "\n".join(lines)
+
+
+@torch.inference_mode()
+def predict_images(checkpoint_path, image_paths, batch_size: int = 16) -> list[dict]:
+    """Pose and scene of image files, from the image alone: one dict per image."""
+    from c2f.data.dataset import read_rgb, test_transform
+    from c2f.train import load_checkpoint, model_from_checkpoint
+
+    checkpoint = load_checkpoint(checkpoint_path)
+    model = model_from_checkpoint(checkpoint, str(checkpoint_path)).eval()
+    scene_names = list(checkpoint["scene_names"])
+    transform = test_transform(checkpoint["config"].get("resize", 256), checkpoint["config"].get("crop", 224))
+    results = []
+    for start in range(0, len(image_paths), batch_size):
+        chunk = [Path(p) for p in image_paths[start:start + batch_size]]
+        images = []
+        for path in chunk:
+            image = read_rgb(path)
+            if image is None:
+                raise C2FError(f"{path}: missing or not a readable image")
+            images.append(transform(image))
+        outputs = model(torch.stack(images))
+        pose = outputs["pose"].float()
+        pose[:, 3:] = torch.nn.functional.normalize(pose[:, 3:], dim=1)
+        for path, p, s in zip(chunk, pose.tolist(), outputs["scene"].tolist()):
+            results.append({"image": str(path), "scene": scene_names[s], "t": p[:3], "q": p[3:]})
+    return results

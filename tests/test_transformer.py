@@ -1,0 +1,204 @@
+"""c2f.transformer against PyTorch's own attention and a sequence-first re-statement of DETR."""
+
+import pytest
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from c2f.transformer import LearnedPositionalEncoding, MultiHeadAttention, Transformer
+
+D_MODEL, HEADS = 32, 4
+
+
+def small_transformer(encoder_layers=2, decoder_layers=2, dropout=0.0):
+    torch.manual_seed(0)
+    transformer = Transformer(D_MODEL, HEADS, encoder_layers, decoder_layers, feedforward=48, dropout=dropout)
+    # Non-trivial LayerNorm and bias values, so that a swapped norm or a missing bias shows.
+    with torch.no_grad():
+        for name, parameter in transformer.named_parameters():
+            if parameter.dim() == 1:
+                parameter.copy_(torch.randn_like(parameter) * 0.3 + (1.0 if name.endswith("norm.weight") else 0.0))
+    return transformer.eval()
+
+
+def inputs(batch=2, cells=12, scenes=3):
+    generator = torch.Generator().manual_seed(1)
+    src = torch.randn(batch, cells, D_MODEL, generator=generator)
+    pos = torch.randn(1, cells, D_MODEL, generator=generator)
+    query_pos = torch.randn(scenes, D_MODEL, generator=generator)
+    return src, pos, query_pos
+
+
+def torch_attention(ours):
+    """An nn.MultiheadAttention (sequence-first, as the authors use it) holding our weights."""
+    reference = nn.MultiheadAttention(ours.d_model, ours.heads)
+    reference.load_state_dict(ours.state_dict())
+    return reference.eval()
+
+
+def reference_transformer(transformer, src, pos, query_pos):
+    """DETR's pre-LN Transformer written out sequence-first with nn.MultiheadAttention.
+
+    Positions go to queries and keys only; tgt starts at zeros; one final LayerNorm per stack.
+    """
+    src, pos = src.transpose(0, 1), pos.transpose(0, 1).expand(-1, src.shape[0], -1)
+    query_pos = query_pos.unsqueeze(1).expand(-1, src.shape[1], -1)
+
+    def feedforward(block, x):
+        return block.linear2(F.gelu(block.linear1(x)))
+
+    for layer in transformer.encoder.layers:
+        x = layer.self_attn_norm(src)
+        src = src + torch_attention(layer.self_attn)(x + pos, x + pos, x)[0]
+        src = src + feedforward(layer.feedforward, layer.feedforward_norm(src))
+    memory = transformer.encoder.norm(src)
+    tgt = torch.zeros_like(query_pos)
+    for layer in transformer.decoder.layers:
+        x = layer.self_attn_norm(tgt)
+        tgt = tgt + torch_attention(layer.self_attn)(x + query_pos, x + query_pos, x)[0]
+        x = layer.cross_attn_norm(tgt)
+        tgt = tgt + torch_attention(layer.cross_attn)(x + query_pos, memory + pos, memory)[0]
+        tgt = tgt + feedforward(layer.feedforward, layer.feedforward_norm(tgt))
+    return transformer.decoder.norm(tgt).transpose(0, 1)
+
+
+def test_attention_matches_nn_multihead_attention_with_the_same_state_dict():
+    torch.manual_seed(2)
+    ours = MultiHeadAttention(D_MODEL, HEADS).eval()
+    with torch.no_grad():
+        ours.in_proj_bias.normal_()
+        ours.out_proj.bias.normal_()
+    reference = nn.MultiheadAttention(D_MODEL, HEADS, batch_first=True).eval()
+    reference.load_state_dict(ours.state_dict())  # strict: same names, same shapes
+    query, key, value = torch.randn(2, 5, D_MODEL), torch.randn(2, 7, D_MODEL), torch.randn(2, 7, D_MODEL)
+
+    output, mean_weights = ours(query, key, value, attention="mean")
+    _, per_head = ours(query, key, value, attention="per_head")
+    expected, expected_mean = reference(query, key, value)
+    _, expected_per_head = reference(query, key, value, average_attn_weights=False)
+
+    torch.testing.assert_close(output, expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(mean_weights, expected_mean, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(per_head, expected_per_head, atol=1e-6, rtol=1e-5)
+    assert per_head.shape == (2, HEADS, 5, 7)
+
+
+def test_transformer_matches_sequence_first_detr_pre_ln():
+    transformer = small_transformer()
+    src, pos, query_pos = inputs()
+    with torch.no_grad():
+        ours, weights = transformer(src, pos, query_pos)
+        expected = reference_transformer(transformer, src, pos, query_pos)
+    assert weights is None
+    assert ours.shape == (2, 3, D_MODEL)
+    torch.testing.assert_close(ours, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_positions_reach_queries_and_keys_but_not_values():
+    # A variant that also adds the positions to the values must give a different answer.
+    transformer = small_transformer(encoder_layers=1, decoder_layers=0)
+    layer = transformer.encoder.layers[0]
+    src, pos, query_pos = inputs()
+    with torch.no_grad():
+        ours, _ = transformer(src, pos, query_pos)
+        x = layer.self_attn_norm(src)
+        wrong = src + layer.self_attn(x + pos, x + pos, x + pos)[0]
+        wrong = wrong + layer.feedforward(layer.feedforward_norm(wrong))
+        right = src + layer.self_attn(x + pos, x + pos, x)[0]
+        right = right + layer.feedforward(layer.feedforward_norm(right))
+        memory = transformer.encoder(src, pos)[0]
+    torch.testing.assert_close(memory, transformer.encoder.norm(right))
+    assert (memory - transformer.encoder.norm(wrong)).abs().max() > 1e-2
+    assert ours.shape == (2, 3, D_MODEL)
+
+
+def test_learned_positional_encoding_is_column_then_row():
+    encoding = LearnedPositionalEncoding(D_MODEL)
+    height, width = 3, 5
+    grid = encoding(height, width)
+    assert grid.shape == (height * width, D_MODEL)
+    for i in range(height):
+        for j in range(width):
+            expected = torch.cat([encoding.col_embed.weight[j], encoding.row_embed.weight[i]])
+            torch.testing.assert_close(grid[i * width + j], expected, rtol=0, atol=0)
+    assert encoding.row_embed.weight.shape == (50, D_MODEL // 2)
+    with pytest.raises(ValueError, match="larger than"):
+        encoding(51, 4)
+
+
+@pytest.mark.parametrize("mode", ["mean", "per_head"])
+def test_attention_weights_shapes_rows_and_no_effect_on_outputs(mode):
+    transformer = small_transformer(encoder_layers=2, decoder_layers=3)
+    src, pos, query_pos = inputs(batch=2, cells=12, scenes=3)
+    with torch.no_grad():
+        plain, _ = transformer(src, pos, query_pos)
+        with_weights, weights = transformer(src, pos, query_pos, attention=mode)
+    assert torch.equal(plain, with_weights)
+    head = (HEADS,) if mode == "per_head" else ()
+    assert weights["encoder_self"].shape == (2, 2, *head, 12, 12)
+    assert weights["decoder_self"].shape == (2, 3, *head, 3, 3)
+    assert weights["decoder_cross"].shape == (2, 3, *head, 3, 12)
+    for tensor in weights.values():
+        assert (tensor >= 0).all()
+        torch.testing.assert_close(tensor.sum(-1), torch.ones(tensor.shape[:-1]))
+
+
+def test_per_head_weights_average_to_the_mean_weights():
+    transformer = small_transformer()
+    src, pos, query_pos = inputs()
+    with torch.no_grad():
+        _, mean = transformer(src, pos, query_pos, attention="mean")
+        _, per_head = transformer(src, pos, query_pos, attention="per_head")
+    for name in mean:
+        torch.testing.assert_close(per_head[name].mean(dim=2), mean[name])
+
+
+def test_dropout_only_in_training_mode():
+    transformer = small_transformer(dropout=0.5)
+    src, pos, query_pos = inputs()
+    with torch.no_grad():
+        first, second = transformer(src, pos, query_pos)[0], transformer(src, pos, query_pos)[0]
+        assert torch.equal(first, second)
+        transformer.train()
+        third, fourth = transformer(src, pos, query_pos)[0], transformer(src, pos, query_pos)[0]
+    assert not torch.equal(third, fourth)
+
+
+def test_gradients_reach_every_parameter_that_can_matter():
+    transformer = small_transformer().train()
+    src, pos, query_pos = inputs()
+    src.requires_grad_(True)
+    output, _ = transformer(src, pos, query_pos)
+    output.square().sum().backward()
+    # tgt starts at zeros, so every scene slot enters the first decoder self-attention as the same
+    # vector (LayerNorm of a constant vector is 0 * weight + bias): the attention weights cannot
+    # matter, as all values are equal. Its query/key projections and that norm's scale never get
+    # a gradient (as in DETR); the value projection does.
+    for name, parameter in transformer.named_parameters():
+        gradient = parameter.grad
+        assert gradient is not None, name
+        if name == "decoder.layers.0.self_attn_norm.weight":
+            assert gradient.abs().max() == 0
+            continue
+        if name.startswith("decoder.layers.0.self_attn.in_proj"):
+            assert gradient[: 2 * D_MODEL].abs().max() == 0, name
+            gradient = gradient[2 * D_MODEL:]
+        assert gradient.abs().max() > 0, name
+    assert src.grad.abs().max() > 0
+
+
+def test_zero_layers_still_normalise():
+    transformer = small_transformer(encoder_layers=0, decoder_layers=1)
+    src, pos, query_pos = inputs()
+    with torch.no_grad():
+        memory, _ = transformer.encoder(src, pos)
+        _, weights = transformer(src, pos, query_pos, attention="mean")
+    torch.testing.assert_close(memory, transformer.encoder.norm(src))
+    assert weights["encoder_self"].shape == (2, 0)
+
+
+def test_bad_settings_raise():
+    with pytest.raises(ValueError, match="divisible"):
+        MultiHeadAttention(30, 4)
+    with pytest.raises(ValueError, match="attention"):
+        small_transformer()(*inputs(), attention="max")
