@@ -172,7 +172,7 @@ def format_report(report: dict) -> str:
         lines.append(f"{name:<22}{values['images']:>7}{values['median_position_m']:>10.3f}"
                      f"{values['median_orientation_deg']:>10.2f}{values['mean_position_m']:>9.3f}"
                      f"{values['mean_orientation_deg']:>9.2f}{values['scene_accuracy']:>11.3f}")
-    recalls = ", ".join(f"{int(m * 100)} cm/{d:g}°: {report['overall'][recall_name(m, d)]:.3f}"
+    recalls = ", ".join(f"{f'{m * 100:g} cm' if m < 1 else f'{m:g} m'}/{d:g}°: {report['overall'][recall_name(m, d)]:.3f}"
                         for m, d in RECALL_THRESHOLDS)
     lines.append(f"recall (all images) {recalls}")
     lines.append(f"scene accuracy {report['scene_accuracy']:.3f}; inference {report['ms_per_image']:.1f} ms/image "

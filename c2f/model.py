@@ -241,7 +241,7 @@ class C2FMSTransformer(nn.Module):
         src = input_proj(feature_map)
         _, _, height, width = src.shape
         pos = self.positional_encoding(height, width).unsqueeze(0)
-        tokens = src.flatten(2).transpose(1, 2)  # (B, h*w, d), row-major cells
+        tokens = src.flatten(2).transpose(1, 2).contiguous()  # (B, h*w, d), row-major cells
         embeddings, weights = transformer(tokens, pos, scene_queries.weight, attention)
         if weights is not None:
             weights["grid"] = (height, width)

@@ -292,7 +292,11 @@ def model_from_checkpoint(checkpoint: dict, source: str = "checkpoint"):
     """Build the model a checkpoint describes and load its weights; mismatches name the keys."""
     from c2f.model import C2FMSTransformer, ModelConfig
 
-    model_values = checkpoint["config"].get("model", checkpoint["config"])
+    if "model_config" in checkpoint:
+        model_values = checkpoint["model_config"]
+    else:
+        model_values = {**checkpoint["config"].get("model", {}), "num_scenes": len(checkpoint["scene_names"])}
+    # the weights come from the checkpoint: never load (or require) pretrained backbone files
     config = ModelConfig.from_dict({**model_values, "pretrained_backbone": False}, source=source)
     model = C2FMSTransformer(config)
     _load_state(model, checkpoint["model"], source)
@@ -400,8 +404,12 @@ def _initialise_from(model: nn.Module, path: str) -> list[str]:
 
 
 def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=None,
-          resume: bool = False, log=print) -> Path:
-    """Train per ``config`` on the 'train' rows of ``labels_path``; returns ``out_dir / 'last.pt'``."""
+          resume: bool = False, log=print, on_step=None) -> Path:
+    """Train per ``config`` on the 'train' rows of ``labels_path``; returns ``out_dir / 'last.pt'``.
+
+    ``on_step(step, terms)`` is called after every optimizer step (after the checkpoint of that
+    step, if any), e.g. for live plots in a notebook.
+    """
     from c2f.clustering import Centroids, fit_centroids
     from c2f.data.dataset import PoseDataset
     from c2f.data.labels import read_labels
@@ -517,7 +525,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
             "model": module.model.state_dict(), "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(), "loss": module.criterion.state_dict(),
             "epoch": epoch_for_resume, "step": step, "rng": rng,
-            "config": config.to_dict(), "scene_names": scene_names,
+            "config": config.to_dict(), "model_config": model_config.to_dict(), "scene_names": scene_names,
             "position_centroids": torch.as_tensor(centroids.position, dtype=torch.float32),
             "orientation_centroids": torch.as_tensor(centroids.orientation, dtype=torch.float32),
         }, last_path)
@@ -536,13 +544,16 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
         sampler.set_epoch(epoch, start_step=step_in_epoch)
         loader = torch.utils.data.DataLoader(SeededItems(dataset), batch_size=config.batch_size, sampler=sampler,
                                              num_workers=config.num_workers, drop_last=True,
-                                             persistent_workers=False)
+                                             # a private generator: creating the iterator (at an epoch
+                                             # start or at a resume) must not consume the global RNG,
+                                             # whose state the checkpoint restores for dropout
+                                             generator=torch.Generator().manual_seed(config.seed))
         for batch in loader:
             batch = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
             _, terms = trained(batch)
             if not torch.isfinite(terms["total"]):
                 raise C2FError(f"training diverged at step {step}: loss is {terms['total'].item()} "
-                               f"({ {k: float(v) for k, v in terms.items()} }); lower lr")
+                               f"({ {k: float(v.detach()) for k, v in terms.items()} }); lower lr")
             optimizer.zero_grad(set_to_none=True)
             terms["total"].backward()
             optimizer.step()
@@ -553,7 +564,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
                 progress.set_postfix(loss=f"{terms['total'].item():.3f}", epoch=epoch)
             if is_main and (step % max(1, config.log_every) == 0 or step == total_steps):
                 elapsed = time.perf_counter() - window_start
-                record = {"step": step, "epoch": epoch, **{k: float(v) for k, v in terms.items()},
+                record = {"step": step, "epoch": epoch, **{k: float(v.detach()) for k, v in terms.items()},
                           "lr": optimizer.param_groups[0]["lr"], "images_per_s": window_images / max(elapsed, 1e-9)}
                 with open(metrics_path, "a") as handle:
                     handle.write(json.dumps(record) + "\n")
@@ -563,6 +574,8 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
                 scheduler.step()
             if end_of_epoch or step == total_steps or (config.checkpoint_every and step % config.checkpoint_every == 0):
                 save(epoch + 1 if end_of_epoch else epoch)
+            if on_step is not None:
+                on_step(step, terms)
             if step >= total_steps:
                 break
         if step % steps_per_epoch == 0:

@@ -14,6 +14,9 @@ trains more stably than post-norm without a warm-up; because the residual stream
 normalised inside the stack, the encoder and the decoder each end with one LayerNorm.
 Positional encodings are added to queries and keys of every attention, never to the values:
 where a cell is decides who it listens to, but what it passes on is its content alone.
+A consequence worth knowing: since the decoder starts from zeros, all scene slots enter the first
+decoder self-attention as the same vector, so that attention averages identical values and is a
+learned constant; its query/key projections never receive a gradient (as in DETR).
 
 Deviations from the authors' code (none changes the outputs for the same weights):
 
@@ -113,18 +116,22 @@ class MultiHeadAttention(nn.Module):
 
     def _split_heads(self, x):
         batch, length, _ = x.shape
-        return x.view(batch, length, self.heads, self.d_model // self.heads).transpose(1, 2)
+        return x.reshape(batch, length, self.heads, self.d_model // self.heads).transpose(1, 2)
 
     def forward(self, query, key, value, attention=None):
         """(B, Nq, d), (B, Nk, d), (B, Nk, d) -> (B, Nq, d) and the weights (or None).
 
         ``attention``: None, "mean" (B, Nq, Nk) averaged over heads, or "per_head" (B, H, Nq, Nk).
         """
-        w_q, w_k, w_v = self.in_proj_weight.chunk(3)
-        b_q, b_k, b_v = self.in_proj_bias.chunk(3)
-        q = self._split_heads(F.linear(query, w_q, b_q))
-        k = self._split_heads(F.linear(key, w_k, b_k))
-        v = self._split_heads(F.linear(value, w_v, b_v))
+        d = self.d_model
+        if query is key:
+            # Self-attention: queries and keys are the same tokens, one matrix product for both.
+            q, k = F.linear(query, self.in_proj_weight[: 2 * d], self.in_proj_bias[: 2 * d]).chunk(2, dim=-1)
+        else:
+            q = F.linear(query, self.in_proj_weight[:d], self.in_proj_bias[:d])
+            k = F.linear(key, self.in_proj_weight[d: 2 * d], self.in_proj_bias[d: 2 * d])
+        v = F.linear(value, self.in_proj_weight[2 * d:], self.in_proj_bias[2 * d:])
+        q, k, v = self._split_heads(q), self._split_heads(k), self._split_heads(v)
         attended = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
         batch, _, length, _ = attended.shape
         output = self.out_proj(attended.transpose(1, 2).reshape(batch, length, self.d_model))

@@ -175,7 +175,8 @@ def test_loss_gradients_reach_every_head_both_transformers_and_the_backbone():
                 assert gradient.abs().max() == 0, name
                 continue
             if name.endswith(("in_proj_weight", "in_proj_bias")):
-                assert gradient[: 2 * d].abs().max() == 0, name
+                # (zero up to rounding: the equal scores are not bit-equal after the projections)
+                assert gradient[: 2 * d].abs().max() <= 1e-4 * gradient[2 * d:].abs().max(), name
                 gradient = gradient[2 * d:]
         assert gradient.abs().max() > 0, name
     # Only the rows / columns of the positional tables that a 96x96 image uses (12 at stride 8).

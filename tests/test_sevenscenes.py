@@ -217,7 +217,7 @@ def test_sequence_in_both_splits(tmp_path):
     make_scene(tmp_path, "chess", train=(1, 2), test=(3,))
     (tmp_path / "chess" / "TestSplit.txt").write_text("sequence3\nsequence2\n")
     message = _prepare_error(tmp_path)
-    assert f"TrainSplit.txt, line 2" in message and "TestSplit.txt, line 2" in message
+    assert "TrainSplit.txt, line 2" in message and "TestSplit.txt, line 2" in message
     assert "sequence2" in message and "both" in message
 
 

@@ -181,7 +181,8 @@ def test_gradients_reach_every_parameter_that_can_matter():
             assert gradient.abs().max() == 0
             continue
         if name.startswith("decoder.layers.0.self_attn.in_proj"):
-            assert gradient[: 2 * D_MODEL].abs().max() == 0, name
+            # (zero up to rounding: the equal scores are not bit-equal after the projections)
+            assert gradient[: 2 * D_MODEL].abs().max() <= 1e-4 * gradient[2 * D_MODEL:].abs().max(), name
             gradient = gradient[2 * D_MODEL:]
         assert gradient.abs().max() > 0, name
     assert src.grad.abs().max() > 0

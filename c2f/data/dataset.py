@@ -24,8 +24,8 @@ Differences from the authors' (torchvision) pipeline, and why:
 
 * Resizing down uses ``cv2.INTER_AREA`` (an area average), up ``cv2.INTER_LINEAR``. torchvision
   resizes PIL images with an antialiased bilinear filter; OpenCV's bilinear filter does not
-  antialias when shrinking, and the area filter is OpenCV's closest match. Pixels therefore
-  differ slightly (a few grey levels at edges); the geometry (output size, crop offsets) is
+  antialias when shrinking, and the area filter is OpenCV's closest match. Pixel values
+  therefore differ slightly from torchvision's; the geometry (output size, crop offsets) is
   torchvision's exactly.
 * Colour jitter works on float images in [0, 1] and clips after each step; torchvision's PIL
   path rounds to 8 bits after each step. The factors, their ranges and the random order of the

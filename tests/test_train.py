@@ -1,0 +1,188 @@
+"""Training engine: loss goes down, exact resume after SIGKILL, DDP, checkpoint errors."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+
+from c2f.errors import C2FError
+from c2f.train import (EpochSampler, apply_overrides, load_checkpoint, load_preset, model_from_checkpoint,
+                       read_metrics, train)
+from conftest import REPO_ROOT, tiny_overrides
+
+
+def config_for_tests(**extra):
+    return apply_overrides(load_preset("tiny"), tiny_overrides(**extra))
+
+
+def test_overrides_parse_and_reject_unknown_fields():
+    config = apply_overrides(load_preset("tiny"), ["epochs=3", "model.d_model=48", "lr=1e-3", "freeze=[\"backbone.*\"]",
+                                                   "heads=2"])
+    assert config.epochs == 3 and config.model["d_model"] == 48 and config.lr == 1e-3
+    assert config.freeze == ["backbone.*"] and config.model["heads"] == 2
+    with pytest.raises(C2FError, match="unknown setting 'epoch'"):
+        apply_overrides(config, ["epoch=3"])
+    with pytest.raises(C2FError, match="expected FIELD=VALUE"):
+        apply_overrides(config, ["epochs"])
+    with pytest.raises(C2FError, match="unknown preset 'nope'"):
+        load_preset("nope")
+
+
+def test_paper_presets_hold_the_papers_hyper_parameters():
+    seven, cambridge = load_preset("7scenes"), load_preset("cambridge")
+    for config in (seven, cambridge):
+        assert config.batch_size == 8 and config.lr == 1e-4 and config.adam_eps == 1e-10
+        assert config.adam_betas == [0.9, 0.999] and config.weight_decay == 1e-4
+        assert config.model["backbone"] == "efficientnet-b0" and config.model["d_model"] == 256
+    assert (seven.s_x, seven.s_q, seven.lr_step) == (0.0, -3.0, 10)
+    assert (seven.model["position_clusters"], seven.model["orientation_clusters"]) == (1, 2)
+    assert (cambridge.s_x, cambridge.s_q, cambridge.lr_step) == (-3.0, -6.5, 200)
+    assert (cambridge.model["position_clusters"], cambridge.model["orientation_clusters"]) == (4, 4)
+
+
+def test_sampler_splits_global_batches_across_processes():
+    scene_ids = np.repeat([0, 1, 2], [5, 3, 9])
+    single = list(EpochSampler(scene_ids, batch_size=4, seed=7))
+    ranks = [list(EpochSampler(scene_ids, batch_size=2, seed=7, rank=r, world_size=2)) for r in range(2)]
+    merged = [item for step in range(len(single) // 4) for r in range(2) for item in ranks[r][2 * step:2 * step + 2]]
+    assert merged == single
+    resumed = EpochSampler(scene_ids, batch_size=4, seed=7)
+    resumed.set_epoch(0, start_step=2)
+    assert list(resumed) == single[8:]
+    other_epoch = EpochSampler(scene_ids, batch_size=4, seed=7)
+    other_epoch.set_epoch(1)
+    assert [r for r, _ in other_epoch] != [r for r, _ in single]
+
+
+def test_short_training_lowers_the_loss(mini_data, tmp_path):
+    config = config_for_tests(epochs=6, lr=3e-3, lr_step=100)
+    last = train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
+    metrics = read_metrics(tmp_path / "run")
+    losses = [m["total"] for m in metrics if "total" in m]
+    assert all(np.isfinite(losses))
+    assert np.mean(losses[-4:]) < np.mean(losses[:4]) - 0.5
+    for key in ("step", "epoch", "pose", "position", "orientation", "scene_nll", "position_cluster_nll",
+                "orientation_cluster_nll", "s_x", "s_q", "lr", "images_per_s"):
+        assert key in metrics[-1]
+    checkpoint = load_checkpoint(last)
+    for key in ("model", "optimizer", "scheduler", "loss", "epoch", "step", "rng", "config", "scene_names",
+                "position_centroids", "orientation_centroids"):
+        assert key in checkpoint
+    assert checkpoint["step"] == losses.__len__() and checkpoint["position_centroids"].shape == (2, 2, 3)
+    with pytest.raises(C2FError, match="exists: pass --resume"):
+        train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
+
+
+RUN_SCRIPT = textwrap.dedent("""
+    import os, signal, sys
+    import torch
+    torch.set_num_threads(1)
+    from c2f.train import apply_overrides, load_preset, train
+    data, out, kill_at, resume = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4] == "resume"
+    config = apply_overrides(load_preset("tiny"), sys.argv[5:])
+    def on_step(step, terms):
+        if step == kill_at:
+            os.kill(os.getpid(), signal.SIGKILL)   # no clean-up of any kind: as a killed job
+    train(config, data, os.path.join(data, "train.csv"), out, resume=resume, on_step=on_step, log=lambda *a: None)
+""")
+
+
+def run_training(args, env=None):
+    return subprocess.run([sys.executable, "-c", RUN_SCRIPT, *map(str, args)], cwd=REPO_ROOT,
+                          capture_output=True, text=True, env={**os.environ, **(env or {})}, timeout=600)
+
+
+def test_resume_after_sigkill_mid_epoch_gives_the_same_weights(mini_data, tmp_path):
+    overrides = tiny_overrides(epochs=2, checkpoint_every=3, deterministic=True)
+    whole = run_training([mini_data, tmp_path / "whole", -1, "fresh", *overrides])
+    assert whole.returncode == 0, whole.stderr
+    killed = run_training([mini_data, tmp_path / "killed", 5, "fresh", *overrides])
+    assert killed.returncode == -signal.SIGKILL
+    interrupted = load_checkpoint(tmp_path / "killed" / "last.pt")
+    steps_per_epoch = load_checkpoint(tmp_path / "whole" / "last.pt")["step"] // 2
+    assert interrupted["step"] == 3 and 0 < interrupted["step"] < steps_per_epoch  # mid-epoch
+    resumed = run_training([mini_data, tmp_path / "killed", -1, "resume", *overrides])
+    assert resumed.returncode == 0, resumed.stderr
+    a = load_checkpoint(tmp_path / "whole" / "last.pt")
+    b = load_checkpoint(tmp_path / "killed" / "last.pt")
+    assert a["step"] == b["step"]
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    assert torch.equal(a["loss"]["s_x"], b["loss"]["s_x"])
+    # the metrics log has every step exactly once
+    steps = [m["step"] for m in read_metrics(tmp_path / "killed") if "total" in m]
+    assert steps == list(range(1, a["step"] + 1))
+
+
+def test_two_gloo_processes_match_one_process_with_the_same_global_batch(mini_data, tmp_path):
+    common = dict(epochs=1, deterministic=True, **{"model.dropout": 0.0})
+    one = run_training([mini_data, tmp_path / "one", -1, "fresh", *tiny_overrides(batch_size=4, **common)])
+    assert one.returncode == 0, one.stderr
+    script = tmp_path / "run.py"
+    script.write_text(RUN_SCRIPT)
+    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                          str(29500 + os.getpid() % 1000), str(script), str(mini_data), str(tmp_path / "two"), "-1",
+                          "fresh", *tiny_overrides(batch_size=2, **common)],
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert two.returncode == 0, two.stderr[-3000:]
+    a, b = load_checkpoint(tmp_path / "one" / "last.pt"), load_checkpoint(tmp_path / "two" / "last.pt")
+    assert a["step"] == b["step"] > 0
+    change = sum(float((a["model"][k].float() - b["model"][k].float()).norm() ** 2) for k in a["model"]
+                 if a["model"][k].is_floating_point()) ** 0.5
+    total = sum(float(a["model"][k].float().norm() ** 2) for k in a["model"] if a["model"][k].is_floating_point()) ** 0.5
+    # BatchNorm sees 2 images per process instead of 4, so the runs differ slightly, not more
+    assert change < 0.02 * total, (change, total)
+    # only rank 0 wrote the log, once per step
+    steps = [m["step"] for m in read_metrics(tmp_path / "two") if "total" in m]
+    assert steps == list(range(1, b["step"] + 1))
+
+
+def test_truncated_and_foreign_checkpoints_give_clear_errors(mini_data, tmp_path):
+    config = config_for_tests(epochs=1, max_steps=2)
+    last = train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
+    data = last.read_bytes()
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(data[: len(data) // 2])
+    with pytest.raises(C2FError, match="broken.pt: not a readable checkpoint"):
+        load_checkpoint(broken)
+    checkpoint = load_checkpoint(last)
+    other = dict(checkpoint, config=dict(checkpoint["config"], model=dict(checkpoint["config"]["model"], d_model=48)))
+    with pytest.raises(C2FError, match="does not fit this model"):
+        model_from_checkpoint(other, "other.pt")
+    # labels with a scene the checkpoint does not know
+    from c2f.evaluate import evaluate_checkpoint
+
+    labels = (mini_data / "test.csv").read_text().splitlines()
+    scene = labels[1].split(",")[0]
+    (tmp_path / "foreign.csv").write_text("\n".join([labels[0]] + [l.replace(scene, "elsewhere", 1) for l in labels[1:]]))
+    with pytest.raises(C2FError, match="scene 'elsewhere' is not one of the model's scenes"):
+        evaluate_checkpoint(last, mini_data, tmp_path / "foreign.csv", progress=False)
+
+
+def test_predict_and_evaluate_agree(mini_data, tmp_path):
+    from c2f.evaluate import evaluate_checkpoint, predict_images
+
+    last = train(config_for_tests(epochs=1), mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
+    report = evaluate_checkpoint(last, mini_data, mini_data / "test.csv", tmp_path / "report.json", progress=False)
+    saved = json.loads((tmp_path / "report.json").read_text())
+    assert set(saved["scenes"]) <= set(saved["scene_names"]) and "average" in saved and "scene_accuracy" in saved
+    for values in saved["scenes"].values():
+        assert {"median_position_m", "median_orientation_deg"} <= set(values)
+    rows = (tmp_path / "report.predictions.csv").read_text().splitlines()[1:]
+    assert len(rows) == report["average"]["images"]
+    first = rows[0].split(",")
+    predicted = predict_images(last, [mini_data / first[0]])[0]
+    assert predicted["scene"] == first[2]
+    np.testing.assert_allclose(predicted["t"] + predicted["q"], [float(v) for v in first[3:10]], atol=1e-5)
+    result = subprocess.run([sys.executable, "-m", "c2f", "predict", "--checkpoint", str(last), str(mini_data / first[0])],
+                            cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    line = json.loads(result.stdout.strip().splitlines()[-1])
+    assert set(line) == {"image", "scene", "t", "q"} and line["scene"] == first[2]
