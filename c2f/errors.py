@@ -11,11 +11,11 @@ class C2FError(Exception):
     """A user-caused error; the message says where (file, row, field) and what is wrong."""
 
 
-def at(path, what, row=None, field=None):
-    """Build an error naming ``path`` (and ``row`` / ``field`` when known) and ``what`` is wrong."""
+def at(path, what, line=None, field=None):
+    """Build an error naming ``path`` (and ``line`` / ``field`` when known) and ``what`` is wrong."""
     where = str(path)
-    if row is not None:
-        where += f", row {row}"
+    if line is not None:
+        where += f", line {line}"
     if field is not None:
         where += f", field '{field}'"
     return C2FError(f"{where}: {what}")

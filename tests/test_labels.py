@@ -160,3 +160,12 @@ def test_reference_labels_read_cleanly(reference_dir):
     street = read_labels(reference_dir / "labels" / "cambridge_Street_train.csv")
     assert sorted(set(street.seq)) == ["img_east", "img_north", "img_south", "img_west"]
     np.testing.assert_allclose(np.linalg.norm(street.orientation, axis=1), 1.0)
+
+
+def test_row_with_more_fields_than_the_header_is_an_error(tmp_path):
+    path = tmp_path / "long.csv"
+    path.write_text("scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4\n"
+                    "a,train,seq-01,a/1.png,0,0,0,1,0,0,0\n"
+                    "a,train,seq-01,a/2.png,0,0,0,1,0,0,0,7\n")
+    with pytest.raises(C2FError, match=r"long.csv, line 3: 12 fields, the header has 11"):
+        read_labels(path)

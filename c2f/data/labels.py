@@ -150,7 +150,7 @@ def read_labels(path, split: str | None = None, scenes=None) -> Labels:
     for line, row in enumerate(rows[1:], start=2):
         if not row or all(not cell.strip() for cell in row):
             continue  # blank lines carry no row (a trailing newline, say)
-        if len(row) < len(header):
+        if len(row) != len(header):
             raise C2FError(f"{path}, line {line}: {len(row)} fields, the header has {len(header)}")
         cell = {name: row[i].strip() for name, i in column_index.items()}
         for name in ("scene", "img_path"):
