@@ -126,10 +126,9 @@ def evaluate_model(model, data_root, labels, scene_names, resize: int = 256, cro
 def evaluate_checkpoint(checkpoint_path, data_root, labels_path, out_path=None, batch_size: int = 32,
                         split: str | None = None, progress: bool = True) -> dict:
     """Evaluate a c2f checkpoint; write ``REPORT.json`` and ``REPORT.predictions.csv`` beside it."""
-    from c2f.train import load_checkpoint, model_from_checkpoint
+    from c2f.model import load_checkpoint_model
 
-    checkpoint = load_checkpoint(checkpoint_path)
-    model = model_from_checkpoint(checkpoint, str(checkpoint_path))
+    model, checkpoint = load_checkpoint_model(checkpoint_path)
     config = checkpoint["config"]
     scene_names = list(checkpoint["scene_names"])
     report = evaluate_model(model, data_root, labels_path, scene_names, resize=config.get("resize", 256),
@@ -184,10 +183,9 @@ def format_report(report: dict) -> str:
 def predict_images(checkpoint_path, image_paths, batch_size: int = 16) -> list[dict]:
     """Pose and scene of image files, from the image alone: one dict per image."""
     from c2f.data.dataset import read_rgb, test_transform
-    from c2f.train import load_checkpoint, model_from_checkpoint
+    from c2f.model import load_checkpoint_model
 
-    checkpoint = load_checkpoint(checkpoint_path)
-    model = model_from_checkpoint(checkpoint, str(checkpoint_path)).eval()
+    model, checkpoint = load_checkpoint_model(checkpoint_path)
     scene_names = list(checkpoint["scene_names"])
     transform = test_transform(checkpoint["config"].get("resize", 256), checkpoint["config"].get("crop", 224))
     results = []

@@ -43,6 +43,7 @@ Deviations from the authors' code:
 """
 
 from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 
 import torch
 from torch import nn
@@ -84,8 +85,9 @@ class ModelConfig:
     def __post_init__(self):
         self.validate()
 
-    def validate(self, source="model config"):
+    def validate(self):
         """Raise a C2FError naming the field when a value cannot build a model."""
+        source = "model config"
         positive = ("num_scenes", "d_model", "heads", "feedforward", "head_hidden")
         non_negative = (
             "position_clusters",
@@ -111,8 +113,13 @@ class ModelConfig:
             raise at(source, f"must be true, false or a path, got {self.pretrained_backbone!r}", field="pretrained_backbone")
 
     @classmethod
-    def from_dict(cls, values, source="model config"):
-        """Build from a plain dict (a preset, a checkpoint's ``config``); unknown keys are errors."""
+    def from_dict(cls, values, source=None):
+        """Build from a plain dict (a preset, a checkpoint's ``config``); unknown keys are errors.
+
+        ``source`` (e.g. the file the dict came from) starts every error message.
+        """
+        prefix = source
+        source = source or "model config"
         if not isinstance(values, dict):
             raise at(source, f"expected a mapping of settings, got {type(values).__name__}")
         known = {field.name for field in fields(cls)}
@@ -121,11 +128,12 @@ class ModelConfig:
             raise at(source, f"unknown setting(s) {unknown}; known: {sorted(known)}", field=unknown[0])
         if "num_scenes" not in values:
             raise at(source, "is required", field="num_scenes")
-        config = cls.__new__(cls)
-        for field in fields(cls):
-            setattr(config, field.name, values.get(field.name, field.default))
-        config.validate(source)
-        return config
+        try:
+            return cls(**values)
+        except C2FError as error:
+            if prefix is None:
+                raise
+            raise C2FError(f"{prefix}: {error}") from None
 
     def to_dict(self):
         """A plain dict of ints, floats, strings and bools (JSON- and ``weights_only``-safe)."""
@@ -343,10 +351,12 @@ class C2FMSTransformer(nn.Module):
 def make_checkpoint(model, scene_names=None, **extra):
     """Our checkpoint format, a dict of plain tensors, lists and dicts (``weights_only``-safe).
 
-    ``{"model": state_dict, "config": config dict, "scene_names": [...],
-    "position_centroids": (S, Kx, 3), "orientation_centroids": (S, Kq, 4), **extra}``.
-    The centroids are also inside the state dict; the copies are there for readers that do not
-    build a model. ``scene_names`` defaults to ``scene_0``, ``scene_1``, ... placeholders.
+    ``{"model": state_dict, "config": model config dict, "model_config": the same dict,
+    "scene_names": [...], "position_centroids": (S, Kx, 3), "orientation_centroids": (S, Kq, 4),
+    **extra}``. ``model_config`` is the key the training loop's checkpoints use (their ``config``
+    holds the training settings), so both kinds of file read the same way. The centroids are also
+    inside the state dict; the copies are there for readers that do not build a model.
+    ``scene_names`` defaults to ``scene_0``, ``scene_1``, ... placeholders.
     """
     num_scenes = model.config.num_scenes
     if scene_names is None:
@@ -359,6 +369,7 @@ def make_checkpoint(model, scene_names=None, **extra):
     return {
         "model": {key: value.detach().cpu() for key, value in model.state_dict().items()},
         "config": config,
+        "model_config": dict(config),
         "scene_names": scene_names,
         "position_centroids": model.position_centroids.detach().cpu().clone(),
         "orientation_centroids": model.orientation_centroids.detach().cpu().clone(),
@@ -366,38 +377,59 @@ def make_checkpoint(model, scene_names=None, **extra):
     }
 
 
-def load_checkpoint_model(path, map_location="cpu"):
-    """Read one of our checkpoints -> (model in eval mode, the checkpoint dict).
+def read_checkpoint(path, map_location="cpu") -> dict:
+    """Read one of our checkpoints (``weights_only=True``) with a clear error for a bad file.
 
-    A missing or unreadable file, a dict without ``model``/``config``, a bad config or weights
-    that do not fit the config raise a C2FError naming the file.
+    A missing file, a truncated or corrupt one, or a dict without ``model`` and a config raise a
+    C2FError naming the file. The authors' files have no config: use :func:`c2f.load_official`.
     """
+    path = Path(path)
+    if not path.is_file():
+        raise C2FError(f"{path}: checkpoint not found")
     try:
         checkpoint = torch.load(path, map_location=map_location, weights_only=True)
-    except FileNotFoundError:
-        raise C2FError(f"{path}: checkpoint not found") from None
-    except Exception as error:  # unpickling errors come in many types
-        raise C2FError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
+    except Exception as error:  # a truncated zip, a pickle that is not weights-only, garbage
+        first_line = str(error).splitlines()[0] if str(error) else ""
+        raise C2FError(f"{path}: not a readable checkpoint (truncated, corrupt or not a torch file: "
+                       f"{type(error).__name__}: {first_line})") from None
     if not isinstance(checkpoint, dict):
         raise C2FError(f"{path}: expected a checkpoint dict, got {type(checkpoint).__name__}")
-    for key in ("model", "config"):
+    for key in ("model", "model_config" if "model_config" in checkpoint else "config"):
         if key not in checkpoint:
             raise at(path, "missing from the checkpoint (is this an authors' file? use load_official)", field=key)
-    config = ModelConfig.from_dict({**checkpoint["config"], "pretrained_backbone": False}, source=f"{path} config")
+    return checkpoint
+
+
+def model_from_checkpoint(checkpoint: dict, source="checkpoint"):
+    """Build the model a checkpoint dict describes and load its weights (eval mode).
+
+    The model settings come from ``model_config`` (training checkpoints, and ours) or, failing
+    that, ``config``. Weights that do not fit the settings raise a C2FError naming the tensor.
+    """
+    config_key = "model_config" if "model_config" in checkpoint else "config"
+    config = ModelConfig.from_dict(
+        {**checkpoint[config_key], "pretrained_backbone": False}, source=f"{source}, {config_key}"
+    )
     model = C2FMSTransformer(config)
     state_dict = checkpoint["model"]
     expected = model.state_dict()
     for key, value in expected.items():
         if key not in state_dict:
-            raise at(path, "missing from the model weights", field=f"model.{key}")
+            raise at(source, "missing from the model weights", field=f"model.{key}")
         if tuple(state_dict[key].shape) != tuple(value.shape):
             raise at(
-                path, f"shape {tuple(state_dict[key].shape)} does not fit the config's {tuple(value.shape)}",
-                field=f"model.{key}",
+                source, f"shape {tuple(state_dict[key].shape)} does not fit the config's {tuple(value.shape)} "
+                "(a checkpoint for other scenes, clusters or sizes)", field=f"model.{key}",
             )
     unexpected = sorted(set(state_dict) - set(expected))
     if unexpected:
-        raise at(path, "not a weight of this model", field=f"model.{unexpected[0]}")
+        raise at(source, "not a weight of this model", field=f"model.{unexpected[0]}")
     model.load_state_dict(state_dict)
     model.eval()
-    return model, checkpoint
+    return model
+
+
+def load_checkpoint_model(path, map_location="cpu"):
+    """Read one of our checkpoints -> (model in eval mode, the checkpoint dict)."""
+    checkpoint = read_checkpoint(path, map_location)
+    return model_from_checkpoint(checkpoint, str(path)), checkpoint

@@ -20,6 +20,7 @@ backbone has no place for.
 """
 
 import re
+from pathlib import Path
 
 import torch
 
@@ -241,12 +242,22 @@ def _official_name(ours):
     return ours
 
 
-def convert_official(checkpoint_path, out_path, position_centroids=None, orientation_centroids=None, scene_names=None):
-    """Convert an authors' checkpoint into ours (see :func:`c2f.model.make_checkpoint`); returns the model.
+def convert_official(
+    checkpoint_path, out_path, position_centroids=None, orientation_centroids=None, scene_names=None, centroids=None
+):
+    """Convert an authors' checkpoint into ours (see :func:`c2f.model.make_checkpoint`); returns ``out_path``.
 
-    The written file loads with ``torch.load(out_path, weights_only=True)`` and
-    :func:`c2f.model.load_checkpoint_model`. Its config records heads = 8, as the authors ran.
+    Centroids as in :func:`load_official`, or ``centroids``: a :class:`c2f.clustering.Centroids`
+    (anything with ``position``, ``orientation`` and ``scene_names``), which also supplies the
+    scene names when ``scene_names`` is None. The written file loads with
+    ``torch.load(out_path, weights_only=True)`` and :func:`c2f.model.load_checkpoint_model`; its
+    config records heads = 8, as the authors ran.
     """
+    if centroids is not None:
+        if position_centroids is not None or orientation_centroids is not None:
+            raise ValueError("pass either centroids or position_centroids/orientation_centroids, not both")
+        position_centroids, orientation_centroids = centroids.position, centroids.orientation
+        scene_names = list(centroids.scene_names) if scene_names is None else scene_names
     model = load_official(checkpoint_path, position_centroids, orientation_centroids)
     if scene_names is not None and len(scene_names) != model.config.num_scenes:
         raise C2FError(
@@ -254,4 +265,4 @@ def convert_official(checkpoint_path, out_path, position_centroids=None, orienta
         )
     checkpoint = make_checkpoint(model, scene_names, source={"official_checkpoint": str(checkpoint_path)})
     torch.save(checkpoint, out_path)
-    return model
+    return Path(out_path)

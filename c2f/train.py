@@ -40,6 +40,7 @@ import torch
 from torch import nn
 
 from c2f.errors import C2FError
+from c2f.model import read_checkpoint
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 CHECKPOINT_FORMAT = 1
@@ -272,55 +273,6 @@ def save_atomic(obj, path: Path) -> None:
     os.replace(temporary, path)
 
 
-def load_checkpoint(path) -> dict:
-    """Read one of our checkpoints (``weights_only=True``), with a clear error for a bad file."""
-    path = Path(path)
-    if not path.is_file():
-        raise C2FError(f"{path}: checkpoint not found")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # a truncated zip, a pickle that is not weights only, garbage
-        raise C2FError(f"{path}: not a readable checkpoint (truncated, corrupt or not a torch file: "
-                       f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''})") from None
-    if not isinstance(checkpoint, dict) or "model" not in checkpoint or "config" not in checkpoint:
-        raise C2FError(f"{path}: not a c2f checkpoint (expected a dict with 'model' and 'config'; "
-                       "for the authors' checkpoints use c2f.load_official or convert-official)")
-    return checkpoint
-
-
-def model_from_checkpoint(checkpoint: dict, source: str = "checkpoint"):
-    """Build the model a checkpoint describes and load its weights; mismatches name the keys."""
-    from c2f.model import C2FMSTransformer, ModelConfig
-
-    if "model_config" in checkpoint:
-        model_values = checkpoint["model_config"]
-    else:
-        model_values = {**checkpoint["config"].get("model", {}), "num_scenes": len(checkpoint["scene_names"])}
-    # the weights come from the checkpoint: never load (or require) pretrained backbone files
-    config = ModelConfig.from_dict({**model_values, "pretrained_backbone": False}, source=source)
-    model = C2FMSTransformer(config)
-    _load_state(model, checkpoint["model"], source)
-    return model
-
-
-def _load_state(model: nn.Module, state: dict, source: str, strict: bool = True) -> None:
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    wrong = [f"{k} {tuple(state[k].shape)} vs {tuple(own[k].shape)}" for k in own
-             if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
-    if wrong or (strict and (missing or unexpected)):
-        parts = []
-        if wrong:
-            parts.append(f"shapes differ for {len(wrong)} tensor(s) (checkpoint vs model): {'; '.join(wrong[:4])}")
-        if strict and missing:
-            parts.append(f"missing {len(missing)} key(s): {', '.join(missing[:4])}")
-        if strict and unexpected:
-            parts.append(f"unexpected {len(unexpected)} key(s): {', '.join(unexpected[:4])}")
-        raise C2FError(f"{source}: checkpoint does not fit this model: " + "; ".join(parts))
-    model.load_state_dict(state, strict=strict)
-
-
 def _rng_state() -> dict:
     state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state()[1].tolist(),
              "python": list(random.getstate()[1])}
@@ -414,7 +366,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
     from c2f.data.dataset import PoseDataset
     from c2f.data.labels import read_labels
     from c2f.loss import C2FLoss
-    from c2f.model import C2FMSTransformer, ModelConfig
+    from c2f.model import C2FMSTransformer, ModelConfig, model_from_checkpoint
 
     rank, world_size, local_rank = _distributed()
     device = _init_distributed(world_size, local_rank)
@@ -425,7 +377,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
     if resume:
         if not last_path.is_file():
             raise C2FError(f"{last_path}: nothing to resume (no checkpoint in {out_dir})")
-        checkpoint = load_checkpoint(last_path)
+        checkpoint = read_checkpoint(last_path)
         saved = config_from_dict(checkpoint["config"], source=str(last_path))
         if config.to_dict() != saved.to_dict():
             changed = [k for k, v in config.to_dict().items() if saved.to_dict().get(k) != v]
@@ -453,11 +405,14 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
         centroids = fit_centroids(train_labels, int(model_values.get("position_clusters", 0)),
                                   int(model_values.get("orientation_clusters", 0)), scene_names)
     model_values["num_scenes"] = len(scene_names)
-    model_config = ModelConfig.from_dict(
-        {**model_values, "pretrained_backbone": model_values.get("pretrained_backbone", False) if checkpoint is None else False})
-    model = C2FMSTransformer(model_config)
-    model.set_centroids(torch.as_tensor(centroids.position, dtype=torch.float32),
-                        torch.as_tensor(centroids.orientation, dtype=torch.float32))
+    if checkpoint is not None:
+        model = model_from_checkpoint(checkpoint, str(last_path))  # centroids are in its state dict
+        model_config = model.config
+    else:
+        model_config = ModelConfig.from_dict(model_values)
+        model = C2FMSTransformer(model_config)
+        model.set_centroids(torch.as_tensor(centroids.position, dtype=torch.float32),
+                            torch.as_tensor(centroids.orientation, dtype=torch.float32))
     if config.init_from and checkpoint is None:
         not_initialised = _initialise_from(model, config.init_from)
         if is_main:
@@ -485,7 +440,6 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
 
     start_epoch, step = 0, 0
     if checkpoint is not None:
-        _load_state(module.model, checkpoint["model"], str(last_path))
         module.criterion.load_state_dict(checkpoint["loss"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         scheduler.load_state_dict(checkpoint["scheduler"])

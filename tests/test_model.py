@@ -280,6 +280,10 @@ def test_checkpoint_round_trip_with_weights_only(tmp_path):
     (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(C2FError, match="broken.pt"):
         load_checkpoint_model(tmp_path / "broken.pt")
+    # A training checkpoint: "config" holds the training settings, "model_config" the model's.
+    training_style = {**make_checkpoint(model), "config": {"lr": 1e-4, "batch_size": 8}}
+    torch.save(training_style, tmp_path / "training.pt")
+    assert load_checkpoint_model(tmp_path / "training.pt")[0].config == model.config
     torch.save({"config": model.config.to_dict()}, tmp_path / "no_model.pt")
     with pytest.raises(C2FError, match="'model'"):
         load_checkpoint_model(tmp_path / "no_model.pt")

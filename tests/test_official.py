@@ -209,13 +209,15 @@ def test_bad_input_names_the_file_and_the_key(reference, tmp_path):
 def test_convert_official_writes_a_weights_only_checkpoint(reference, reference_run, tmp_path):
     out = tmp_path / "converted.pt"
     torch.save(reference["state_dict"], tmp_path / "official.pth")
-    convert_official(
+    written = convert_official(
         tmp_path / "official.pth", out,
         position_centroids=reference["inputs"]["position_centroids"],
         orientation_centroids=reference["inputs"]["orientation_centroids"],
         scene_names=["chess", "fire", "heads"],
     )
+    assert written == out
     checkpoint = torch.load(out, weights_only=True)
+    assert checkpoint["model_config"] == checkpoint["config"]
     assert set(checkpoint) >= {"model", "config", "scene_names", "position_centroids", "orientation_centroids"}
     assert checkpoint["scene_names"] == ["chess", "fire", "heads"]
     assert checkpoint["config"]["heads"] == 8
@@ -227,3 +229,17 @@ def test_convert_official_writes_a_weights_only_checkpoint(reference, reference_
     torch.testing.assert_close(outputs["pose"], expected["pose"], rtol=0, atol=0)
     with pytest.raises(C2FError, match="2 scene names"):
         convert_official(tmp_path / "official.pth", tmp_path / "bad.pt", scene_names=["a", "b"])
+
+
+def test_convert_official_takes_a_centroids_object(reference, tmp_path):
+    from c2f.clustering import Centroids
+
+    torch.save(reference["state_dict"], tmp_path / "official.pth")
+    position = torch.randn(3, 2, 3).double().numpy()
+    orientation = torch.randn(3, 2, 4).double().numpy()
+    centroids = Centroids(["a", "b", "c"], position, orientation)
+    out = convert_official(tmp_path / "official.pth", tmp_path / "converted.pt", centroids=centroids)
+    checkpoint = torch.load(out, weights_only=True)
+    assert checkpoint["scene_names"] == ["a", "b", "c"]
+    torch.testing.assert_close(checkpoint["position_centroids"], torch.from_numpy(position).float())
+    torch.testing.assert_close(checkpoint["model"]["orientation_centroids"], torch.from_numpy(orientation).float())

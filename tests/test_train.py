@@ -12,8 +12,9 @@ import pytest
 import torch
 
 from c2f.errors import C2FError
-from c2f.train import (EpochSampler, apply_overrides, load_checkpoint, load_preset, model_from_checkpoint,
-                       read_metrics, train)
+from c2f.model import model_from_checkpoint
+from c2f.model import read_checkpoint as load_checkpoint
+from c2f.train import EpochSampler, apply_overrides, load_preset, read_metrics, train
 from conftest import REPO_ROOT, tiny_overrides
 
 
@@ -153,8 +154,8 @@ def test_truncated_and_foreign_checkpoints_give_clear_errors(mini_data, tmp_path
     with pytest.raises(C2FError, match="broken.pt: not a readable checkpoint"):
         load_checkpoint(broken)
     checkpoint = load_checkpoint(last)
-    other = dict(checkpoint, config=dict(checkpoint["config"], model=dict(checkpoint["config"]["model"], d_model=48)))
-    with pytest.raises(C2FError, match="does not fit this model"):
+    other = dict(checkpoint, model_config=dict(checkpoint["model_config"], d_model=48))
+    with pytest.raises(C2FError, match="does not fit the config"):
         model_from_checkpoint(other, "other.pt")
     # labels with a scene the checkpoint does not know
     from c2f.evaluate import evaluate_checkpoint
