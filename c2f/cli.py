@@ -60,16 +60,31 @@ def _cluster(args) -> None:
 
 
 def _convert_official(args) -> None:
-    from c2f.official import convert_official
+    from c2f.official import convert_official, load_official
 
     centroids = None
     if args.labels:
         from c2f.clustering import fit_centroids
         from c2f.data.labels import read_labels
 
-        centroids = fit_centroids(read_labels(args.labels), args.kx, args.kq)
+        config = load_official(args.checkpoint).config
+        kx = config.position_clusters if args.kx is None else args.kx
+        kq = config.orientation_clusters if args.kq is None else args.kq
+        if (kx, kq) != (config.position_clusters, config.orientation_clusters):
+            raise C2FError(f"{args.checkpoint}: the checkpoint has Kx={config.position_clusters}, "
+                           f"Kq={config.orientation_clusters}; --kx {kx} --kq {kq} do not fit it")
+        labels = read_labels(args.labels)
+        if set(labels.split) - {"train"}:
+            print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
+        centroids = fit_centroids(labels, kx, kq)
+        if len(centroids.scene_names) != config.num_scenes:
+            raise C2FError(f"{args.labels}: {len(centroids.scene_names)} scene(s) in the training labels, "
+                           f"the checkpoint has {config.num_scenes}")
+    elif args.kx is not None or args.kq is not None:
+        raise C2FError("--kx / --kq need --labels (the training labels the centroids are fitted on)")
     out = convert_official(args.checkpoint, args.out, centroids=centroids)
-    print(f"wrote {out}")
+    note = "" if centroids is not None else " (no centroids: pass --labels for a c2f checkpoint)"
+    print(f"wrote {out}{note}")
 
 
 def _train(args) -> None:

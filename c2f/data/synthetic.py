@@ -1216,14 +1216,14 @@ def _hall(name: str, rng: np.random.Generator) -> Scene:
               else b.material("plaster", [stone, pal.shade(stone, 0.8)], (0.4, 0.6)))
     count = int(rng.integers(3, 6))
     side = rng.uniform(0.6, 0.9)
-    rows_y = rng.uniform(0.25, 0.35) * size_y
+    rows_y = rng.uniform(0.22, 0.3) * size_y
     for k in range(count):
         x = -size_x / 2 + size_x * (k + 1) / (count + 1)
         for y in (-rows_y, rows_y):
             b.add_box((x, y, height / 2), (side, side, height), pillar)
     wood = _wood_material(b, pal)
     for _ in range(int(rng.integers(3, 6))):
-        x, y = rng.uniform(-size_x / 2 + 2, size_x / 2 - 2), rng.choice([-1, 1]) * rng.uniform(rows_y + 1.5, size_y / 2 - 1)
+        x, y = rng.uniform(-size_x / 2 + 2, size_x / 2 - 2), rng.choice([-1, 1]) * rng.uniform(rows_y + 0.9, size_y / 2 - 0.8)
         b.add_box((x, y, 0.23), (rng.uniform(1.5, 2.2), 0.5, 0.46), wood)
     for _ in range(int(rng.integers(2, 4))):
         x, y = rng.uniform(-size_x / 2 + 3, size_x / 2 - 3), rng.uniform(-rows_y + 1.5, rows_y - 1.5)
@@ -1467,11 +1467,36 @@ def _rng(seed: int, *keys: int) -> np.random.Generator:
 
 
 def build_scene(kind: str, index: int, seed: int = 0) -> Scene:
-    """Scene number ``index`` of a data set (its layout depends on ``seed``, ``index`` and ``kind``)."""
+    """Scene number ``index`` of a data set (its layout depends on ``seed``, ``index`` and ``kind``).
+
+    A layout whose largest connected walkable region is under :data:`MIN_WALKABLE` of its
+    floor (furniture crowding a small kitchen, say) is drawn again with the next sub-seed, so
+    every scene leaves the camera room to move.
+    """
     if kind not in SCENE_KINDS:
         raise C2FError(f"unknown scene kind '{kind}': expected one of {', '.join(SCENE_KINDS)}")
     generator, _ = SCENE_KINDS[kind]
-    return generator(scene_name(kind, index), _rng(seed, index, list(SCENE_KINDS).index(kind), 1))
+    for attempt in range(20):
+        scene = generator(scene_name(kind, index), _rng(seed, index, list(SCENE_KINDS).index(kind), 1, attempt))
+        if walkable_fraction(scene.walk) >= MIN_WALKABLE:
+            return scene
+    raise RuntimeError(f"scene {scene.name}: no layout with enough free space in 20 attempts")
+
+
+#: Smallest share of a scene's floor rectangle that its largest connected free region may have.
+MIN_WALKABLE = 0.2
+
+
+def walkable_fraction(walk: WalkSpace, cells: int = 64) -> float:
+    """Share of the floor rectangle covered by its largest connected free region (on a grid)."""
+    xs = np.linspace(walk.lo[0], walk.hi[0], cells)
+    ys = np.linspace(walk.lo[1], walk.hi[1], cells)
+    grid = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    free = walk.is_free(grid).reshape(cells, cells).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=4)
+    if count <= 1:
+        return 0.0
+    return float(stats[1:, cv2.CC_STAT_AREA].max()) / (cells * cells)
 
 
 # ---------------------------------------------------------------------------------------------
