@@ -557,3 +557,32 @@ def read_metrics(run_dir) -> list[dict]:
     if not path.is_file():
         raise C2FError(f"{path}: no metrics log")
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def ensure_trained(preset: str = "tiny", seed: int = 0, overrides: list[str] | tuple = (), cache_root=None,
+                   log=print) -> Path:
+    """A finished run of ``preset`` on its synthetic data, trained once and then reused.
+
+    Notebooks call this so each one stands on its own: the first to need a model trains it (a
+    few minutes for ``tiny``), the others load it. Runs are cached beside the rendered data,
+    keyed by preset, seed and a hash of the overrides; an unfinished run is resumed.
+    """
+    import hashlib
+
+    from c2f.data.synthetic import ensure_rendered
+
+    config = apply_overrides(load_preset(preset), [f"seed={seed}", *overrides])
+    if not config.synthetic:
+        raise C2FError(f"preset '{preset}' names no synthetic data set; train it with `python -m c2f train`")
+    data = ensure_rendered(config.synthetic, seed=seed, cache_root=cache_root)
+    key = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:10]
+    run = data.parent / "runs" / f"{preset}-seed{seed}-{key}"
+    last = run / "last.pt"
+    if last.is_file():
+        checkpoint = read_checkpoint(last)
+        if checkpoint["epoch"] >= config.epochs or (config.max_steps and checkpoint["step"] >= config.max_steps):
+            return last
+        log(f"resuming the unfinished cached run {run.name}")
+        return train(config, data, data / "train.csv", run, resume=True, log=log)
+    log(f"training {preset} (seed {seed}) into the cache: {run.name}")
+    return train(config, data, data / "train.csv", run, log=log)

@@ -97,3 +97,91 @@ def loss_curves_figure(metrics: list[dict]):
     right.grid(alpha=0.3)
     figure.tight_layout()
     return figure
+
+
+def image_grid_figure(images: list, titles: list[str] | None = None, cols: int = 6, size: float = 1.9):
+    """A grid of RGB uint8 images (H×W×3), with optional titles."""
+    plt = _pyplot()
+    rows = int(np.ceil(len(images) / cols))
+    figure, axes = plt.subplots(rows, cols, figsize=(size * cols, size * 0.8 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for i, (ax, image) in enumerate(zip(axes.flat, images)):
+        ax.imshow(image)
+        if titles:
+            ax.set_title(titles[i], fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def frustum_lines(position, quaternion, camera: dict, scale: float) -> list[np.ndarray]:
+    """Line segments (world coordinates) of a camera frustum of depth ``scale``.
+
+    ``quaternion`` is camera-to-world; ``camera`` has ``width, height, fx, fy, cx, cy``. The
+    camera looks along its +z axis (OpenCV frame: x right, y down).
+    """
+    from c2f.geometry import quaternion_to_matrix
+
+    rotation = quaternion_to_matrix(quaternion)
+    corners_px = [(0, 0), (camera["width"], 0), (camera["width"], camera["height"]), (0, camera["height"])]
+    corners = np.array([[(u - camera["cx"]) / camera["fx"], (v - camera["cy"]) / camera["fy"], 1.0]
+                        for u, v in corners_px]) * scale
+    world = corners @ rotation.T + np.asarray(position)
+    centre = np.asarray(position)
+    lines = [np.stack([centre, c]) for c in world]
+    lines += [np.stack([world[i], world[(i + 1) % 4]]) for i in range(4)]
+    return lines
+
+
+def camera_trajectories_figure(positions: np.ndarray, quaternions: np.ndarray, sequences: list[str],
+                               camera: dict, title: str = "", frustum_every: int = 12, frustum_scale=None):
+    """A scene's camera trajectories in 3-D and top-down, one colour per sequence, with frustums."""
+    plt = _pyplot()
+    positions = np.asarray(positions)
+    extent = float(np.ptp(positions, axis=0).max()) or 1.0
+    scale = frustum_scale or 0.08 * extent
+    figure = plt.figure(figsize=(10, 4.2))
+    ax3d = figure.add_subplot(1, 2, 1, projection="3d")
+    top = figure.add_subplot(1, 2, 2)
+    a, b = _ground_axes(positions)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, sequence in enumerate(sorted(set(sequences))):
+        rows = np.array([s == sequence for s in sequences])
+        colour = colours[k % len(colours)]
+        p = positions[rows]
+        ax3d.plot(p[:, 0], p[:, 1], p[:, 2], color=colour, linewidth=1.2, label=sequence)
+        top.plot(p[:, a], p[:, b], color=colour, linewidth=1.2, label=sequence)
+        for i in np.nonzero(rows)[0][::frustum_every]:
+            for line in frustum_lines(positions[i], quaternions[i], camera, scale):
+                ax3d.plot(line[:, 0], line[:, 1], line[:, 2], color=colour, linewidth=0.6)
+                top.plot(line[:, a], line[:, b], color=colour, linewidth=0.6)
+    ax3d.set_xlabel("x (m)")
+    ax3d.set_ylabel("y (m)")
+    ax3d.set_zlabel("z (m)")
+    top.set_xlabel("xyz"[a] + " (m)")
+    top.set_ylabel("xyz"[b] + " (m)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.legend(fontsize=8)
+    top.set_title("top-down")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def clusters_figure(positions: np.ndarray, cluster_ids: np.ndarray, centroids: np.ndarray, title: str = ""):
+    """Top-down positions coloured by their k-means cluster, with the centroids as crosses."""
+    plt = _pyplot()
+    positions = np.asarray(positions)
+    a, b = _ground_axes(positions)
+    figure, ax = plt.subplots(figsize=(4.2, 3.8))
+    ax.scatter(positions[:, a], positions[:, b], c=cluster_ids, cmap="tab10", s=8, vmin=0, vmax=9)
+    if len(centroids):
+        ax.scatter(np.asarray(centroids)[:, a], np.asarray(centroids)[:, b], marker="x", s=120, color="black",
+                   linewidths=2.5, label="centroids")
+        ax.legend(fontsize=8)
+    ax.set_xlabel("xyz"[a] + " (m)")
+    ax.set_ylabel("xyz"[b] + " (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title)
+    figure.tight_layout()
+    return figure

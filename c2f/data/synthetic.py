@@ -26,6 +26,12 @@ point. So with photometric effects off, a surface point has the same colour in e
 Textures are box-filtered over the pixel's footprint on the surface (analytic anti-aliasing),
 so distant stripes fade to their mean instead of shimmering.
 
+**Cameras** walk like a hand-held camera: a smooth spline through random waypoints in the
+free space (kept :attr:`WalkSpace.margin` away from walls and furniture), equal steps between
+frames, the heading turning towards random look-at targets (at most ~5° per frame), small pitch
+and roll, a slowly drifting height. Each scene has several such sequences; whole sequences are
+held out for testing, as in 7-Scenes.
+
 **Photometric effects** (``photometric=True``): per-sequence exposure and white balance, a slow
 exposure drift over the sequence, vignetting, a slight lens blur and sensor noise. They are
 seeded per frame, so they are deterministic too.
@@ -37,10 +43,11 @@ and at the root ``camera.json``, ``scenes.json``, ``synthetic.json`` (the settin
 labels ``train.csv`` / ``test.csv``, which are exactly what
 :func:`c2f.data.sevenscenes.prepare_7scenes` makes of the folder.
 
-**Determinism.** The same settings and seed give byte-identical files: all randomness comes
-from ``numpy.random.SeedSequence`` keyed by (seed, scene index, sequence, frame), PNGs carry no
-time stamps, JSON is written with sorted keys. Scene ``i`` does not depend on how many scenes
-are rendered.
+**Determinism.** The same settings and seed give byte-identical files (with the same numpy and
+OpenCV builds): all randomness comes from ``numpy.random.SeedSequence`` keyed by (seed, scene
+index, sequence, frame), PNGs carry no time stamps, JSON is written with sorted keys. Scene
+``i`` does not depend on how many scenes are rendered. :func:`ensure_rendered` keeps one render
+per (preset, seed) in a cache folder (``$C2F_DATA_CACHE`` or ``<repository>/data/cache``).
 
 Differences from the real 7-Scenes: depth is exact and registered to the colour image (the
 Kinect's is noisy and from another viewpoint); images are small; scenes are boxes.
@@ -232,7 +239,9 @@ def _tex_planks(u, v, w, P, C, S):
     """Wooden planks P0 wide (across v) and P1 long (along u), seams P2, grain along u."""
     row = np.floor(v / P[:, 0])
     x = u / P[:, 1] + _hash01(row, 0, S)
-    seam = 1 - (1 - _pulse(v / P[:, 0], P[:, 2] / P[:, 0], w / P[:, 0])) * (1 - _pulse(x, P[:, 2] / P[:, 1], w / P[:, 1]))
+    seam_v = _pulse(v / P[:, 0], P[:, 2] / P[:, 0], w / P[:, 0])
+    seam_u = _pulse(x, P[:, 2] / P[:, 1], w / P[:, 1])
+    seam = 1 - (1 - seam_v) * (1 - seam_u)
     plank = _mix(C[:, 0], C[:, 1], _hash01(np.floor(x), row, S))
     grain = _fbm(u / 0.9, v / 0.03, S + 3, w / 0.03, octaves=2)
     plank = plank * (1 + P[:, 3] * grain)[:, None]
@@ -242,7 +251,9 @@ def _tex_planks(u, v, w, P, C, S):
 def _tex_tiles(u, v, w, P, C, S):
     """Tiles or panels P0 × P1 with grout P2; each tile's colour between C0 and C1 by P3·hash."""
     iu, iv = np.floor(u / P[:, 0]), np.floor(v / P[:, 1])
-    grout = 1 - (1 - _pulse(u / P[:, 0], P[:, 2] / P[:, 0], w / P[:, 0])) * (1 - _pulse(v / P[:, 1], P[:, 2] / P[:, 1], w / P[:, 1]))
+    grout_u = _pulse(u / P[:, 0], P[:, 2] / P[:, 0], w / P[:, 0])
+    grout_v = _pulse(v / P[:, 1], P[:, 2] / P[:, 1], w / P[:, 1])
+    grout = 1 - (1 - grout_u) * (1 - grout_v)
     tile = _mix(C[:, 0], C[:, 1], _hash01(iu, iv, S) * P[:, 3])
     return _mix(tile, C[:, 2], grout)
 
@@ -402,7 +413,8 @@ class Scene:
     def describe(self) -> dict:
         return {"name": self.name, "kind": self.kind, "outdoor": bool(self.outdoor),
                 "extent_m": [round(float(e), 3) for e in self.extent],
-                "bounds_m": [[round(float(x), 3) for x in self.extent_lo], [round(float(x), 3) for x in self.extent_hi]],
+                "bounds_m": [[round(float(x), 3) for x in self.extent_lo],
+                             [round(float(x), 3) for x in self.extent_hi]],
                 "walk_area_m": [round(float(x), 3) for x in (self.walk.hi - self.walk.lo)],
                 "boxes": int(len(self.centre))}
 
@@ -467,7 +479,8 @@ class SceneBuilder:
         face_material = [material] * 6
         for face, value in (faces or {}).items():
             face_material[FACES[face] if isinstance(face, str) else face] = value
-        self.boxes.append({"centre": np.asarray(centre, dtype=np.float64), "half": np.asarray(size, dtype=np.float64) / 2,
+        self.boxes.append({"centre": np.asarray(centre, dtype=np.float64),
+                           "half": np.asarray(size, dtype=np.float64) / 2,
                            "yaw": float(yaw), "faces": face_material, "casts_shadow": casts_shadow and not inside,
                            "obstacle": obstacle and not inside, "inside": inside,
                            "uv_offset": self.rng.uniform(0, 20, (6, 2))})
@@ -477,22 +490,28 @@ class SceneBuilder:
                   border_colour=(0.1, 0.1, 0.1)) -> None:
         self.decals.append((box, FACES[face], (u0, v0, u1, v1), material, border, border_colour))
 
-    def build(self, walk: WalkSpace, light=(0.35, 0.5, 0.8), light_colour=(0.55, 0.53, 0.5),
+    def build(self, walk: WalkSpace | None = None, light=(0.35, 0.5, 0.8), light_colour=(0.55, 0.53, 0.5),
               ambient=(0.5, 0.5, 0.52), sky=None, extent=None, shadow_resolution: int = 1536) -> Scene:
+        """The scene; ``walk`` defaults to the extent's floor rectangle (0.3 m margin, 1.2-1.7 m
+        high, 0.1 m steps); ``extent`` (lo, hi) defaults to the bounds of all boxes."""
         boxes = self.boxes
         centre = np.array([b["centre"] for b in boxes]).reshape(-1, 3)
         half = np.array([b["half"] for b in boxes]).reshape(-1, 3)
         yaw = np.array([b["yaw"] for b in boxes], dtype=np.float64)
+        if extent is None:
+            c, s_ = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
+            reach = np.stack([c * half[:, 0] + s_ * half[:, 1], s_ * half[:, 0] + c * half[:, 1], half[:, 2]], 1)
+            extent = (np.min(centre - reach, axis=0), np.max(centre + reach, axis=0))
+        if walk is None:
+            lo, hi = np.asarray(extent[0], dtype=np.float64), np.asarray(extent[1], dtype=np.float64)
+            walk = WalkSpace(lo=lo[:2].copy(), hi=hi[:2].copy(), margin=0.3, heights=(1.2, 1.7), step=0.1,
+                             look_lo=lo.copy(), look_hi=hi.copy(), min_view=1.0)
         obstacles = [b for b in boxes if b["obstacle"] and b["centre"][2] - b["half"][2] < 2.0]
         walk.obstacle_centre = np.array([b["centre"][:2] for b in obstacles]).reshape(-1, 2)
         walk.obstacle_half = np.array([b["half"][:2] for b in obstacles]).reshape(-1, 2)
         walk.obstacle_yaw = np.array([b["yaw"] for b in obstacles], dtype=np.float64)
         light = np.asarray(light, dtype=np.float64)
         light = light / np.linalg.norm(light)
-        if extent is None:
-            corners_lo = np.min(centre - np.abs(half), axis=0)
-            corners_hi = np.max(centre + np.abs(half), axis=0)
-            extent = (corners_lo, corners_hi)
         empty_int = np.zeros(0, dtype=np.int64)
         scene = Scene(
             name=self.name, kind=self.kind, outdoor=self.outdoor, centre=centre, half=half, yaw=yaw,
@@ -654,7 +673,9 @@ class ShadowMap:
             j0, j1 = int((b[k].min() - b0) / texel), int(math.ceil((b[k].max() - b0) / texel))
             i1, j1 = min(i1 + 1, resolution), min(j1 + 1, resolution)
             jj, ii = np.mgrid[j0:j1, i0:i1]
-            origin = (a0 + (ii.ravel() + 0.5) * texel)[:, None] * e1 + (b0 + (jj.ravel() + 0.5) * texel)[:, None] * e2 + top * light
+            along_e1 = (a0 + (ii.ravel() + 0.5) * texel)[:, None]
+            along_e2 = (b0 + (jj.ravel() + 0.5) * texel)[:, None]
+            origin = along_e1 * e1 + along_e2 * e2 + top * light
             yaw = scene.yaw[box]
             o = _rotate_z(origin - scene.centre[box], -yaw)
             d = _rotate_z(-light[None], -yaw)
@@ -677,7 +698,8 @@ class ShadowMap:
         i0, j0 = np.floor(fi).astype(np.int64), np.floor(fj).astype(np.int64)
         wi, wj = fi - i0, fj - j0
         lit = np.zeros(len(points))
-        for di, dj, weight in ((0, 0, (1 - wi) * (1 - wj)), (1, 0, wi * (1 - wj)), (0, 1, (1 - wi) * wj), (1, 1, wi * wj)):
+        for di, dj, weight in ((0, 0, (1 - wi) * (1 - wj)), (1, 0, wi * (1 - wj)), (0, 1, (1 - wi) * wj),
+                               (1, 1, wi * wj)):
             i, j = i0 + di, j0 + dj
             inside = (i >= 0) & (i < size) & (j >= 0) & (j < size)
             blocker = np.full(len(points), -np.inf)
@@ -740,7 +762,8 @@ def _shade(scene: Scene, camera: Camera, origin, directions, t, box) -> np.ndarr
     for k in range(len(scene.decal_box)):
         u0, v0, u1, v1 = scene.decal_rect[k]
         near = np.nonzero((box == scene.decal_box[k]) & (face == scene.decal_face[k])
-                          & (u > u0 - footprint) & (u < u1 + footprint) & (v > v0 - footprint) & (v < v1 + footprint))[0]
+                          & (u > u0 - footprint) & (u < u1 + footprint)
+                          & (v > v0 - footprint) & (v < v1 + footprint))[0]
         if len(near) == 0:
             continue
         du, dv, w = u[near] - u0, v[near] - v0, footprint[near]
@@ -758,15 +781,17 @@ def _shade(scene: Scene, camera: Camera, origin, directions, t, box) -> np.ndarr
         lit_side = np.nonzero(direct > 0)[0]
         direct[lit_side] *= scene.shadow_map.lit(points[lit_side], facing[lit_side])
     light = scene.ambient[None] + direct[:, None] * scene.light_colour[None]
-    return albedo * light * _occlusion(scene, points, box)[:, None]
+    return albedo * light * _occlusion(scene, points, box, normal)[:, None]
 
 
-def _occlusion(scene: Scene, points, box) -> np.ndarray:
-    """A view-independent stand-in for ambient occlusion: darker near a room's corners and
-    where things meet the floor (distance to the nearest shell plane other than the point's own)."""
+def _occlusion(scene: Scene, points, box, normal) -> np.ndarray:
+    """A view-independent stand-in for ambient occlusion. In a room (the first shell box):
+    darker near corners and where things meet the floor, by the distance to the nearest shell
+    plane other than the point's own. Without a shell: vertical faces darken towards the ground."""
     shells = np.nonzero(scene.inside)[0]
     if len(shells) == 0:
-        return 1.0 - 0.25 * np.exp(-np.maximum(points[:, 2], 0) / 0.8) * (box != 0)
+        vertical = np.abs(normal[:, 2]) < 0.5
+        return 1.0 - 0.25 * np.exp(-np.maximum(points[:, 2], 0) / 0.8) * vertical
     shell = shells[0]
     lo, hi = scene.centre[shell] - scene.half[shell], scene.centre[shell] + scene.half[shell]
     distances = np.sort(np.abs(np.concatenate([points - lo, hi - points], axis=1)), axis=1)
@@ -791,7 +816,11 @@ class _Palette:
         self.accent = (self.base + rng.uniform(0.3, 0.7)) % 1.0
 
     def muted(self, v=(0.55, 0.85), s=(0.08, 0.3), hue=None):
-        hue = self.base + self.rng.normal(0, 0.05) if hue is None else hue
+        """Mostly near the base hue, sometimes the accent hue or any hue (a scene is not one colour)."""
+        if hue is None:
+            pick = self.rng.uniform()
+            hue = self.base if pick < 0.6 else self.accent if pick < 0.8 else self.rng.uniform()
+            hue += self.rng.normal(0, 0.05)
         return _hsv(hue, self.rng.uniform(*s), self.rng.uniform(*v))
 
     def bright(self, v=(0.5, 0.95), s=(0.45, 0.9)):
@@ -816,7 +845,8 @@ def _poster(b: SceneBuilder, pal: _Palette, width: float, height: float) -> int:
         size = rng.uniform(0.1, 0.3) * max(width, height)
         return b.material("checker", c, (size, size), 0.0)
     if kind == "dots":
-        return b.material("dots", [c[2], c[0], c[1]], (rng.uniform(0.15, 0.35) * min(width, height), rng.uniform(0.25, 0.45), 0.8), 0.0)
+        return b.material("dots", [c[2], c[0], c[1]],
+                          (rng.uniform(0.15, 0.35) * min(width, height), rng.uniform(0.25, 0.45), 0.8), 0.0)
     if kind == "rings":
         return b.material("rings", c, (rng.uniform(0.2, 0.8) * width, rng.uniform(0.2, 0.8) * height,
                                        rng.uniform(0.06, 0.18) * max(width, height)), 0.0)
@@ -899,7 +929,8 @@ class _Floorplan:
     def _fits(self, x0, y0, x1, y1, gap):
         if x0 < -self.half_x - 1e-9 or x1 > self.half_x + 1e-9 or y0 < -self.half_y - 1e-9 or y1 > self.half_y + 1e-9:
             return False
-        return all(x1 + gap <= a0 or x0 - gap >= a1 or y1 + gap <= b0 or y0 - gap >= b1 for a0, b0, a1, b1 in self.rects)
+        return all(x1 + gap <= a0 or x0 - gap >= a1 or y1 + gap <= b0 or y0 - gap >= b1
+                   for a0, b0, a1, b1 in self.rects)
 
     def against_wall(self, length, depth, gap=0.15, wall=None, tries=40):
         """A spot for an item backed against a wall: (wall, centre x, centre y) or None."""
@@ -976,12 +1007,16 @@ def _decorate_walls(b, pal, shell, size_x, size_y, height, count, windows=1, doo
                 return
 
     if door:
-        door_material = _wood_material(b, pal) if rng.uniform() < 0.6 else b.material("plaster", [pal.muted(v=(0.5, 0.8)), pal.muted(v=(0.4, 0.7))], (0.5, 0.3))
+        if rng.uniform() < 0.6:
+            door_material = _wood_material(b, pal)
+        else:
+            door_material = b.material("plaster", [pal.muted(v=(0.5, 0.8)), pal.muted(v=(0.4, 0.7))], (0.5, 0.3))
         place(0.9 * big, min(2.05 * big, height - 0.3), 0.0, door_material, 0.06 * big, pal.muted(v=(0.2, 0.45)))
     for _ in range(windows):
         w_ = rng.uniform(1.0, 1.8) * big
         h_ = rng.uniform(1.0, 1.4) * big
-        place(w_, h_, min(rng.uniform(0.8, 1.0) * big, height - h_ - 0.2), _window_material(b, pal, rng.uniform(0.35, 0.6) * big), 0.06 * big, pal.muted(v=(0.85, 1.0)))
+        place(w_, h_, min(rng.uniform(0.8, 1.0) * big, height - h_ - 0.2),
+              _window_material(b, pal, rng.uniform(0.35, 0.6) * big), 0.06 * big, pal.muted(v=(0.85, 1.0)))
     for _ in range(count):
         w_ = rng.uniform(0.4, 1.2) * big
         h_ = rng.uniform(0.5, 1.0) * big
@@ -1000,19 +1035,24 @@ def _desk(b, plan, pal, with_monitor=True):
     inward = {"-x": (1, 0), "+x": (-1, 0), "-y": (0, 1), "+y": (0, -1)}[side]
     x -= inward[0] * 0.25
     y -= inward[1] * 0.25
-    top = _wood_material(b, pal) if rng.uniform() < 0.6 else b.material("plaster", [pal.muted(v=(0.8, 0.95)), pal.muted(v=(0.7, 0.9))], (0.5, 0.3))
+    if rng.uniform() < 0.6:
+        top = _wood_material(b, pal)
+    else:
+        top = b.material("plaster", [pal.muted(v=(0.8, 0.95)), pal.muted(v=(0.7, 0.9))], (0.5, 0.3))
     frame = b.material("plaster", [pal.muted(v=(0.25, 0.5)), pal.muted(v=(0.2, 0.4))], (0.4, 0.3))
     dims = (lambda a, c, h: (a, c, h)) if along_x else (lambda a, c, h: (c, a, h))
     b.add_box((x, y, height - 0.02), dims(length, depth, 0.04), top)
     for end in (-1, 1):
         ox, oy = (end * (length / 2 - 0.03), 0) if along_x else (0, end * (length / 2 - 0.03))
         b.add_box((x + ox, y + oy, (height - 0.04) / 2), dims(0.04, depth - 0.04, height - 0.04), frame)
-    drawer = b.material("tiles", [pal.muted(v=(0.5, 0.8)), pal.muted(v=(0.5, 0.8)), pal.muted(v=(0.2, 0.35))], (0.4, 0.2, 0.01, 0.0))
+    drawer = b.material("tiles", [pal.muted(v=(0.5, 0.8)), pal.muted(v=(0.5, 0.8)), pal.muted(v=(0.2, 0.35))],
+                        (0.4, 0.2, 0.01, 0.0))
     sx = rng.choice([-1, 1]) * (length / 2 - 0.3)
     ox, oy = (sx, 0) if along_x else (0, sx)
     b.add_box((x + ox, y + oy, (height - 0.04) / 2), dims(0.4, depth - 0.1, height - 0.04), frame, faces={face: drawer})
     if with_monitor:
-        screen = b.material("stripes", [[0.08, 0.1, 0.14], pal.bright(v=(0.4, 0.8))], (0.0, rng.uniform(0.03, 0.06), 0.75), 0.0)
+        screen = b.material("stripes", [[0.08, 0.1, 0.14], pal.bright(v=(0.4, 0.8))],
+                            (0.0, rng.uniform(0.03, 0.06), 0.75), 0.0)
         case = b.material("plaster", [[0.12, 0.12, 0.13], [0.18, 0.18, 0.2]], (0.3, 0.3))
         back_off = -0.15 * np.array(inward)
         mx, my = x + back_off[0], y + back_off[1]
@@ -1034,7 +1074,8 @@ def _shelf(b, plan, pal, height=None):
     length, depth = rng.uniform(0.8, 1.4), 0.35
     height = height or rng.uniform(1.6, 2.1)
     wood = _wood_material(b, pal)
-    books = b.material("books", [pal.bright(), pal.bright(), pal.wood()], (rng.uniform(0.3, 0.4), rng.uniform(0.03, 0.06), 0.025), 0.0)
+    books = b.material("books", [pal.bright(), pal.bright(), pal.wood()],
+                       (rng.uniform(0.3, 0.4), rng.uniform(0.03, 0.06), 0.025), 0.0)
     _wall_item(b, plan, length, depth, height, wood, front=books)
 
 
@@ -1042,8 +1083,10 @@ def _cabinet(b, plan, pal, height=None):
     rng = b.rng
     colour = pal.muted(v=(0.4, 0.9)) if rng.uniform() < 0.6 else pal.bright(v=(0.4, 0.8), s=(0.3, 0.6))
     body = b.material("plaster", [colour, pal.shade(colour, 0.9)], (0.5, 0.3))
-    doors = b.material("tiles", [colour, pal.shade(colour, 0.95), pal.shade(colour, 0.5)], (rng.uniform(0.35, 0.5), rng.uniform(0.3, 0.8), 0.012, 0.3))
-    return _wall_item(b, plan, rng.uniform(0.6, 1.2), rng.uniform(0.4, 0.55), height or rng.uniform(0.8, 1.2), body, front=doors)
+    doors = b.material("tiles", [colour, pal.shade(colour, 0.95), pal.shade(colour, 0.5)],
+                       (rng.uniform(0.35, 0.5), rng.uniform(0.3, 0.8), 0.012, 0.3))
+    return _wall_item(b, plan, rng.uniform(0.6, 1.2), rng.uniform(0.4, 0.55), height or rng.uniform(0.8, 1.2), body,
+                      front=doors)
 
 
 def _plant(b, plan, pal):
@@ -1053,7 +1096,8 @@ def _plant(b, plan, pal):
         return
     _, (x, y) = spot
     pot = b.material("plaster", [pal.bright(v=(0.4, 0.8)), pal.muted()], (0.2, 0.4))
-    leaves = b.material("dots", [_hsv(0.3, 0.6, 0.25), _hsv(rng.uniform(0.22, 0.35), 0.6, 0.55), _hsv(0.28, 0.5, 0.4)], (0.08, 0.4, 0.8), 0.0)
+    greens = [_hsv(0.3, 0.6, 0.25), _hsv(rng.uniform(0.22, 0.35), 0.6, 0.55), _hsv(0.28, 0.5, 0.4)]
+    leaves = b.material("dots", greens, (0.08, 0.4, 0.8), 0.0)
     b.add_box((x, y, 0.2), (0.32, 0.32, 0.4), pot)
     h = rng.uniform(0.5, 1.0)
     b.add_box((x, y, 0.4 + h / 2), (0.5, 0.5, h), leaves)
@@ -1072,7 +1116,8 @@ def _table(b, plan, pal, size=(1.2, 0.8), height=0.74, chairs=2):
     for sx in (-1, 1):
         for sy in (-1, 1):
             offset = _rotate_z(np.array([[sx * (size[0] / 2 - 0.06), sy * (size[1] / 2 - 0.06), 0.0]]), yaw)[0]
-            b.add_box((x + offset[0], y + offset[1], (height - 0.04) / 2), (0.05, 0.05, height - 0.04), legs, yaw=yaw, obstacle=False)
+            b.add_box((x + offset[0], y + offset[1], (height - 0.04) / 2), (0.05, 0.05, height - 0.04), legs,
+                      yaw=yaw, obstacle=False)
     seat = _fabric(b, pal)
     for k in range(chairs):
         along = (k % 2) * 2 - 1
@@ -1084,11 +1129,13 @@ def _table(b, plan, pal, size=(1.2, 0.8), height=0.74, chairs=2):
         b.add_box((x + offset[0] + back[0], y + offset[1] + back[1], 0.72), (0.42, 0.04, 0.5), seat, yaw=yaw)
         b.add_box((x + offset[0], y + offset[1], 0.21), (0.06, 0.06, 0.42), legs, yaw=yaw)
     if rng.uniform() < 0.6:
-        b.add_box((x + rng.uniform(-0.2, 0.2), y, height + 0.05), (0.25, 0.18, 0.1), b.material("plaster", [pal.bright(), pal.bright()], (0.05, 0.8)), yaw=yaw)
+        b.add_box((x + rng.uniform(-0.2, 0.2), y, height + 0.05), (0.25, 0.18, 0.1),
+                  b.material("plaster", [pal.bright(), pal.bright()], (0.05, 0.8)), yaw=yaw)
 
 
 def _room(kind: str):
-    sizes = {"office": ((3.5, 5.0), (3.0, 4.5)), "kitchen": ((3.0, 4.5), (3.0, 4.0)), "lounge": ((4.0, 6.0), (3.5, 5.0))}
+    sizes = {"office": ((3.5, 5.0), (3.0, 4.5)), "kitchen": ((3.0, 4.5), (3.0, 4.0)),
+             "lounge": ((4.0, 6.0), (3.5, 5.0))}
 
     def build(name: str, rng: np.random.Generator) -> Scene:
         b = SceneBuilder(name, kind, outdoor=False, rng=rng)
@@ -1098,8 +1145,10 @@ def _room(kind: str):
         walls = [_wall_material(b, pal)] * 4
         walls[rng.integers(4)] = _wall_material(b, pal, accent=True)
         if kind == "kitchen" and rng.uniform() < 0.7:
-            walls[rng.integers(4)] = b.material("tiles", [pal.muted(v=(0.8, 0.95)), pal.bright(), pal.muted(v=(0.5, 0.7))], (0.15, 0.15, 0.006, 0.3))
-        shell = _add_room_shell(b, pal, size_x, size_y, height, _floor_material(b, pal), _ceiling_material(b, pal), walls)
+            tiles = [pal.muted(v=(0.8, 0.95)), pal.bright(), pal.muted(v=(0.5, 0.7))]
+            walls[rng.integers(4)] = b.material("tiles", tiles, (0.15, 0.15, 0.006, 0.3))
+        floor, ceiling = _floor_material(b, pal), _ceiling_material(b, pal)
+        shell = _add_room_shell(b, pal, size_x, size_y, height, floor, ceiling, walls)
         free_yaw = float(rng.choice([0.0, rng.uniform(-0.6, 0.6)]))
         plan = _Floorplan(rng, size_x / 2, size_y / 2, free_yaw)
         if kind == "office":
@@ -1115,7 +1164,8 @@ def _room(kind: str):
         elif kind == "kitchen":
             counter_colour = pal.muted(v=(0.5, 0.9)) if rng.uniform() < 0.5 else pal.bright(v=(0.4, 0.8), s=(0.3, 0.6))
             body = b.material("plaster", [counter_colour, pal.shade(counter_colour, 0.9)], (0.5, 0.3))
-            doors = b.material("tiles", [counter_colour, pal.shade(counter_colour, 0.95), pal.shade(counter_colour, 0.45)], (0.5, 0.72, 0.01, 0.2))
+            door_colours = [counter_colour, pal.shade(counter_colour, 0.95), pal.shade(counter_colour, 0.45)]
+            doors = b.material("tiles", door_colours, (0.5, 0.72, 0.01, 0.2))
             stone = b.material("plaster", [pal.muted(v=(0.2, 0.9)), pal.muted(v=(0.2, 0.9))], (0.05, 1.0))
             for _ in range(rng.integers(1, 3)):
                 placed = _wall_item(b, plan, rng.uniform(1.6, min(3.0, size_x - 0.6)), 0.62, 0.88, body, front=doors)
@@ -1130,7 +1180,8 @@ def _room(kind: str):
                 upper = (length, 0.35, 0.7) if along_x else (0.35, length, 0.7)
                 face, _ = _wall_frame(side)
                 b.add_box((x + off[0], y + off[1], 1.85), upper, body, faces={face: doors}, obstacle=False)
-                splash = b.material("tiles", [pal.muted(v=(0.8, 0.95)), pal.bright(), pal.muted(v=(0.5, 0.7))], (0.1, 0.1, 0.005, 0.5), 0.0)
+                splash = b.material("tiles", [pal.muted(v=(0.8, 0.95)), pal.bright(), pal.muted(v=(0.5, 0.7))],
+                                    (0.1, 0.1, 0.005, 0.5), 0.0)
                 along = (y if along_x else x) + (size_x if along_x else size_y) / 2 - length / 2
                 b.add_decal(shell, side, along, 0.92, along + length, 1.5, splash)
             fridge = b.material("plaster", [pal.muted(v=(0.8, 0.95), s=(0.0, 0.1)), [0.8, 0.8, 0.82]], (0.6, 0.2))
@@ -1158,7 +1209,8 @@ def _room(kind: str):
                     off = (end * 0.9, 0) if along_x else (0, end * 0.9)
                     b.add_box((x + off[0], y + off[1], 0.56), dims(0.2, 0.95, 0.24), fabric, obstacle=False)
                 rug_pattern = str(rng.choice(["rings", "stripes", "dots"]))
-                rug_params = {"rings": (1.2, 0.8, 0.25), "stripes": (0.0, 0.3, 0.5), "dots": (0.25, 0.3, 0.7)}[rug_pattern]
+                rug_params = {"rings": (1.2, 0.8, 0.25), "stripes": (0.0, 0.3, 0.5),
+                              "dots": (0.25, 0.3, 0.7)}[rug_pattern]
                 rug = b.material(rug_pattern, [pal.bright(v=(0.4, 0.8)), pal.bright(), pal.muted()], rug_params, 0.0)
                 rc = np.array([x, y]) + inward * 1.6
                 b.add_box((rc[0], rc[1], 0.005), dims(2.4, 1.6, 0.01), rug, casts_shadow=False, obstacle=False)
@@ -1172,7 +1224,8 @@ def _room(kind: str):
                 face, _ = _wall_frame(side)
                 screen = b.material("plaster", [[0.05, 0.05, 0.07], pal.bright(v=(0.2, 0.4))], (0.4, 0.6), 0.0)
                 case = b.material("plaster", [[0.1, 0.1, 0.1], [0.15, 0.15, 0.15]], (0.3, 0.2))
-                b.add_box((x, y, 0.95), (1.2, 0.06, 0.7) if along_x else (0.06, 1.2, 0.7), case, faces={face: screen}, obstacle=False)
+                b.add_box((x, y, 0.95), (1.2, 0.06, 0.7) if along_x else (0.06, 1.2, 0.7), case,
+                          faces={face: screen}, obstacle=False)
             _shelf(b, plan, pal)
             if rng.uniform() < 0.7:
                 _cabinet(b, plan, pal)
@@ -1181,7 +1234,8 @@ def _room(kind: str):
                 armchair = _fabric(b, pal)
                 b.add_box((spot[0], spot[1], 0.22), (0.8, 0.8, 0.44), armchair, yaw=plan.free_yaw)
                 back = _rotate_z(np.array([[0.0, 0.32, 0.0]]), plan.free_yaw)[0]
-                b.add_box((spot[0] + back[0], spot[1] + back[1], 0.65), (0.8, 0.16, 0.42), armchair, yaw=plan.free_yaw, obstacle=False)
+                b.add_box((spot[0] + back[0], spot[1] + back[1], 0.65), (0.8, 0.16, 0.42), armchair,
+                          yaw=plan.free_yaw, obstacle=False)
             _plant(b, plan, pal)
             lamp = plan.against_wall(0.4, 0.4, gap=0.1)
             if lamp is not None:
@@ -1191,7 +1245,8 @@ def _room(kind: str):
                 b.add_box((x, y, 0.75), (0.04, 0.04, 1.5), pole, obstacle=False)
                 b.add_box((x, y, 1.6), (0.4, 0.4, 0.3), shade)
                 b.add_box((x, y, 0.02), (0.3, 0.3, 0.04), pole)
-        _decorate_walls(b, pal, shell, size_x, size_y, height, count=int(rng.integers(2, 5)), windows=int(rng.integers(1, 3)))
+        _decorate_walls(b, pal, shell, size_x, size_y, height, count=int(rng.integers(2, 5)),
+                        windows=int(rng.integers(1, 3)))
         walk = WalkSpace(lo=np.array([-size_x / 2, -size_y / 2]), hi=np.array([size_x / 2, size_y / 2]), margin=0.4,
                          heights=(1.15, 1.7), step=0.1, look_lo=np.array([-size_x / 2, -size_y / 2, 0.3]),
                          look_hi=np.array([size_x / 2, size_y / 2, 1.8]), min_view=1.4)
@@ -1210,7 +1265,8 @@ def _hall(name: str, rng: np.random.Generator) -> Scene:
     walls = [_wall_material(b, pal)] * 4
     walls[rng.integers(4)] = _wall_material(b, pal, accent=True)
     walls[rng.integers(4)] = _wall_material(b, pal, accent=True)
-    shell = _add_room_shell(b, pal, size_x, size_y, height, _floor_material(b, pal, big=True), _ceiling_material(b, pal, 1.2), walls)
+    shell = _add_room_shell(b, pal, size_x, size_y, height, _floor_material(b, pal, big=True),
+                            _ceiling_material(b, pal, 1.2), walls)
     stone = pal.muted(v=(0.6, 0.9))
     pillar = (b.material("stripes", [stone, pal.shade(stone, 0.85)], (0.0, 0.12, 0.5)) if rng.uniform() < 0.5
               else b.material("plaster", [stone, pal.shade(stone, 0.8)], (0.4, 0.6)))
@@ -1223,7 +1279,8 @@ def _hall(name: str, rng: np.random.Generator) -> Scene:
             b.add_box((x, y, height / 2), (side, side, height), pillar)
     wood = _wood_material(b, pal)
     for _ in range(int(rng.integers(3, 6))):
-        x, y = rng.uniform(-size_x / 2 + 2, size_x / 2 - 2), rng.choice([-1, 1]) * rng.uniform(rows_y + 0.9, size_y / 2 - 0.8)
+        x = rng.uniform(-size_x / 2 + 2, size_x / 2 - 2)
+        y = rng.choice([-1, 1]) * rng.uniform(rows_y + 0.9, size_y / 2 - 0.8)  # between a pillar row and a wall
         b.add_box((x, y, 0.23), (rng.uniform(1.5, 2.2), 0.5, 0.46), wood)
     for _ in range(int(rng.integers(2, 4))):
         x, y = rng.uniform(-size_x / 2 + 3, size_x / 2 - 3), rng.uniform(-rows_y + 1.5, rows_y - 1.5)
@@ -1232,10 +1289,12 @@ def _hall(name: str, rng: np.random.Generator) -> Scene:
         faces = {"-x": _poster(b, pal, d, h), "+y": _poster(b, pal, w, h)}
         b.add_box((x, y, h / 2), (w, d, h), body, faces=faces, yaw=float(rng.choice([0.0, 0.35])))
     # a reception desk against one end wall
-    desk = b.material("tiles", [pal.bright(v=(0.3, 0.7), s=(0.3, 0.6)), pal.muted(), pal.muted(v=(0.2, 0.4))], (0.6, 1.1, 0.02, 0.5))
+    desk = b.material("tiles", [pal.bright(v=(0.3, 0.7), s=(0.3, 0.6)), pal.muted(), pal.muted(v=(0.2, 0.4))],
+                      (0.6, 1.1, 0.02, 0.5))
     end = rng.choice([-1, 1])
     b.add_box((end * (size_x / 2 - 1.2), rng.uniform(-1, 1), 0.55), (0.8, rng.uniform(2.5, 4), 1.1), desk)
-    leaves = b.material("dots", [_hsv(0.3, 0.6, 0.22), _hsv(0.3, 0.6, 0.5), _hsv(0.25, 0.55, 0.4)], (0.12, 0.4, 0.85), 0.0)
+    leaves = b.material("dots", [_hsv(0.3, 0.6, 0.22), _hsv(0.3, 0.6, 0.5), _hsv(0.25, 0.55, 0.4)],
+                        (0.12, 0.4, 0.85), 0.0)
     pot = b.material("plaster", [pal.muted(v=(0.3, 0.6)), pal.muted()], (0.2, 0.4))
     for _ in range(int(rng.integers(2, 5))):
         x, y = rng.uniform(-size_x / 2 + 1, size_x / 2 - 1), rng.choice([-1, 1]) * (size_y / 2 - 0.6)
@@ -1275,14 +1334,16 @@ def _facade(b: SceneBuilder, pal: _Palette):
         wall = b.material("bricks", [red, pal.shade(red, 0.8), [0.7, 0.68, 0.65]], (0.3, 0.09, 0.015, 1.0))
     elif kind < 0.7:
         stone = _hsv(rng.uniform(0.08, 0.14), rng.uniform(0.1, 0.35), rng.uniform(0.6, 0.9))
-        wall = b.material("tiles", [stone, pal.shade(stone, 0.88), pal.shade(stone, 0.7)], (rng.uniform(0.6, 1.2), rng.uniform(0.3, 0.5), 0.02, 1.0))
+        wall = b.material("tiles", [stone, pal.shade(stone, 0.88), pal.shade(stone, 0.7)],
+                          (rng.uniform(0.6, 1.2), rng.uniform(0.3, 0.5), 0.02, 1.0))
     else:
         plaster = pal.muted(v=(0.55, 0.9), s=(0.1, 0.45))
         wall = b.material("plaster", [plaster, pal.shade(plaster, 0.85)], (1.5, 0.5))
     glass = _hsv(rng.uniform(0.5, 0.65), rng.uniform(0.1, 0.4), rng.uniform(0.2, 0.45))
     frame = pal.muted(v=(0.8, 1.0), s=(0.0, 0.15)) if rng.uniform() < 0.6 else pal.muted(v=(0.15, 0.35))
+    spacing, floor_height = rng.uniform(2.5, 4.0), rng.uniform(3.0, 3.6)
     windows = b.material("windows", [b.materials[wall][2][0], glass, frame],
-                         (rng.uniform(2.5, 4.0), rng.uniform(3.0, 3.6), rng.uniform(0.35, 0.6), rng.uniform(0.35, 0.55)))
+                         (spacing, floor_height, rng.uniform(0.35, 0.6), rng.uniform(0.35, 0.55)))
     return wall, windows
 
 
@@ -1345,10 +1406,12 @@ def _outdoor(kind: str):
                 _building(b, pal, (end * (half_x + 25), 0), (20, 2 * half_y + 30, rng.uniform(12, 25)), roof)
         # things in the open space
         trunk = b.material("plaster", [_hsv(0.07, 0.5, 0.3), _hsv(0.07, 0.4, 0.2)], (0.3, 0.6))
-        canopy = b.material("dots", [_hsv(0.28, 0.6, 0.2), _hsv(rng.uniform(0.2, 0.33), 0.6, 0.5), _hsv(0.25, 0.5, 0.35)], (0.35, 0.42, 0.85), 0.0)
+        greens = [_hsv(0.28, 0.6, 0.2), _hsv(rng.uniform(0.2, 0.33), 0.6, 0.5), _hsv(0.25, 0.5, 0.35)]
+        canopy = b.material("dots", greens, (0.35, 0.42, 0.85), 0.0)
         grass = b.material("plaster", [_hsv(0.25, 0.55, 0.35), _hsv(0.22, 0.5, 0.5)], (0.8, 0.8), 0.0)
         stone = pal.muted(v=(0.55, 0.85), s=(0.05, 0.2))
-        stone_material = b.material("tiles", [stone, pal.shade(stone, 0.9), pal.shade(stone, 0.7)], (0.8, 0.4, 0.02, 0.8))
+        stone_material = b.material("tiles", [stone, pal.shade(stone, 0.9), pal.shade(stone, 0.7)],
+                                    (0.8, 0.4, 0.02, 0.8))
         metal = b.material("plaster", [[0.2, 0.22, 0.24], [0.3, 0.3, 0.32]], (0.3, 0.3))
         wood = _wood_material(b, pal)
         placed: list[tuple[float, float, float]] = []
@@ -1367,7 +1430,8 @@ def _outdoor(kind: str):
             b.add_box((0, 0, 0.5), (base, base, 1.0), stone_material)
             placed.append((0.0, 0.0, base * 0.75))
             tower_h = rng.uniform(12, 22)
-            b.add_box((0, 0, 1 + tower_h / 2), (base * 0.3, base * 0.3, tower_h), b.material("stripes", [stone, pal.shade(stone, 0.8)], (math.pi / 2, 1.0, 0.8)))
+            b.add_box((0, 0, 1 + tower_h / 2), (base * 0.3, base * 0.3, tower_h),
+                      b.material("stripes", [stone, pal.shade(stone, 0.8)], (math.pi / 2, 1.0, 0.8)))
             b.add_box((0, 0, 1 + tower_h + 1), (base * 0.45, base * 0.45, 2), stone_material)
         if kind == "courtyard":
             fountain = spot(3.5)
@@ -1380,7 +1444,8 @@ def _outdoor(kind: str):
             for _ in range(int(rng.integers(1, 3))):
                 lawn = spot(6)
                 if lawn is not None:
-                    b.add_box((lawn[0], lawn[1], 0.02), (rng.uniform(6, 10), rng.uniform(6, 10), 0.04), grass, casts_shadow=False, obstacle=False)
+                    b.add_box((lawn[0], lawn[1], 0.02), (rng.uniform(6, 10), rng.uniform(6, 10), 0.04), grass,
+                              casts_shadow=False, obstacle=False)
                     placed[-1] = (lawn[0], lawn[1], 1.0)
         trees = {"courtyard": (4, 8), "plaza": (6, 12), "street": (6, 12)}[kind]
         for _ in range(int(rng.integers(*trees))):
@@ -1408,7 +1473,8 @@ def _outdoor(kind: str):
             w, d, h = rng.uniform(2.5, 4), rng.uniform(2, 3), rng.uniform(2.4, 3.0)
             body = b.material("plaster", [pal.bright(v=(0.4, 0.8), s=(0.3, 0.7)), pal.muted()], (0.8, 0.4))
             awning = b.material("stripes", [pal.bright(), [0.95, 0.95, 0.92]], (0.0, 0.5, 0.5))
-            b.add_box((where[0], where[1], h / 2), (w, d, h), body, faces={"top": awning, "-y": _poster(b, pal, w, h), "+x": _poster(b, pal, d, h)})
+            b.add_box((where[0], where[1], h / 2), (w, d, h), body,
+                      faces={"top": awning, "-y": _poster(b, pal, w, h), "+x": _poster(b, pal, d, h)})
         if kind == "street":
             for _ in range(int(rng.integers(4, 9))):
                 x = rng.uniform(-half_x + 5, half_x - 5)
@@ -1429,13 +1495,14 @@ def _outdoor(kind: str):
         sun = (math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation))
         walk = WalkSpace(lo=np.array([-half_x, -half_y]), hi=np.array([half_x, half_y]), margin=2.0,
                          heights=(1.45, 1.85), step=0.8 if kind != "street" else 1.0,
-                         look_lo=np.array([-half_x - 5, -half_y - 5, 0.5]), look_hi=np.array([half_x + 5, half_y + 5, 8.0]),
-                         min_view=10.0)
+                         look_lo=np.array([-half_x - 5, -half_y - 5, 0.5]),
+                         look_hi=np.array([half_x + 5, half_y + 5, 8.0]), min_view=10.0)
         boxes = b.boxes[1:]
         lo = np.min([bx["centre"] - bx["half"] for bx in boxes], axis=0)
         hi = np.max([bx["centre"] + bx["half"] for bx in boxes], axis=0)
         lo[2] = 0.0
-        return b.build(walk, light=sun, light_colour=(0.75, 0.7, 0.6), ambient=(0.38, 0.4, 0.46), sky=sky, extent=(lo, hi))
+        return b.build(walk, light=sun, light_colour=(0.75, 0.7, 0.6), ambient=(0.38, 0.4, 0.46), sky=sky,
+                       extent=(lo, hi))
 
     return build
 
@@ -1509,7 +1576,8 @@ def _catmull_rom(points: np.ndarray, params: np.ndarray) -> np.ndarray:
     i = np.clip(np.floor(params).astype(np.int64), 0, len(points) - 2)
     s = (params - i)[:, None]
     p0, p1, p2, p3 = padded[i], padded[i + 1], padded[i + 2], padded[i + 3]
-    return 0.5 * (2 * p1 + (p2 - p0) * s + (2 * p0 - 5 * p1 + 4 * p2 - p3) * s ** 2 + (3 * p1 - p0 - 3 * p2 + p3) * s ** 3)
+    return 0.5 * (2 * p1 + (p2 - p0) * s + (2 * p0 - 5 * p1 + 4 * p2 - p3) * s ** 2
+                  + (3 * p1 - p0 - 3 * p2 + p3) * s ** 3)
 
 
 def _smooth_noise(count: int, rng: np.random.Generator, knots_every: float) -> np.ndarray:
@@ -1517,6 +1585,14 @@ def _smooth_noise(count: int, rng: np.random.Generator, knots_every: float) -> n
     knots = max(2, int(math.ceil(count / knots_every)) + 1)
     values = rng.uniform(-1, 1, (knots, 1))
     return _catmull_rom(values, np.linspace(0, knots - 1, count))[:, 0]
+
+
+def _smooth(values: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing over frames (edges padded with the end values)."""
+    radius = int(math.ceil(3 * sigma))
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    padded = np.concatenate([np.full(radius, values[0]), values, np.full(radius, values[-1])])
+    return np.convolve(padded, kernel / kernel.sum(), mode="valid")
 
 
 def look_rotation(yaw, pitch, roll) -> np.ndarray:
@@ -1530,6 +1606,10 @@ def look_rotation(yaw, pitch, roll) -> np.ndarray:
     c, s = np.cos(roll)[..., None], np.sin(roll)[..., None]
     right, down = c * right + s * down, c * down - s * right
     return np.stack([right, down, forward], -1)
+
+
+#: Largest heading change per frame that a look-at keyframe may ask for (radians).
+MAX_TURN_PER_FRAME = math.radians(5.0)
 
 
 def _next_waypoint(walk: WalkSpace, waypoints: list, rng: np.random.Generator, count: int = 256):
@@ -1601,24 +1681,27 @@ def camera_trajectory(scene: Scene, frames: int, rng: np.random.Generator) -> np
     params = np.interp(wanted, arc, dense_params)
     xy = _catmull_rom(points, params)
 
-    # look-at targets, one per waypoint, interpolated as angles
+    # Look-at targets, one per waypoint. Headings are interpolated linearly in arc length, with
+    # each keyframe's turn limited to MAX_TURN_PER_FRAME per frame of the leg before it, then
+    # smoothed: a Gaussian average of a rate-limited curve stays rate-limited.
+    key_arc = np.interp(np.arange(len(points)), dense_params, arc)
     yaws, pitches = [], []
-    previous_yaw = None
     mean_height = rng.uniform(*walk.heights)
-    for point in points:
+    for k, point in enumerate(points):
         for _ in range(100):
             target = rng.uniform(walk.look_lo, walk.look_hi)
             offset = target[:2] - point
             if np.linalg.norm(offset) >= walk.min_view:
                 break
         yaw = math.atan2(offset[1], offset[0])
-        if previous_yaw is not None:
-            yaw = previous_yaw + (yaw - previous_yaw + math.pi) % (2 * math.pi) - math.pi
-        previous_yaw = yaw
+        if yaws:
+            turn = (yaw - yaws[-1] + math.pi) % (2 * math.pi) - math.pi
+            limit = MAX_TURN_PER_FRAME * max((key_arc[k] - key_arc[k - 1]) / walk.step, 1.0)
+            yaw = yaws[-1] + float(np.clip(turn, -limit, limit))
         yaws.append(yaw)
         pitches.append(math.atan2(target[2] - mean_height, np.linalg.norm(offset)))
-    yaw = _catmull_rom(np.array(yaws)[:, None], params)[:, 0] + math.radians(4) * _smooth_noise(frames, rng, 12)
-    pitch = np.clip(_catmull_rom(np.array(pitches)[:, None], params)[:, 0], math.radians(-20), math.radians(12))
+    yaw = _smooth(np.interp(wanted, key_arc, yaws), 3.0) + math.radians(4) * _smooth_noise(frames, rng, 12)
+    pitch = np.clip(_smooth(np.interp(wanted, key_arc, pitches), 3.0), math.radians(-20), math.radians(12))
     pitch = pitch + math.radians(3) * _smooth_noise(frames, rng, 10)
     roll = math.radians(3) * _smooth_noise(frames, rng, 15)
     low, high = walk.heights
@@ -1660,7 +1743,8 @@ class Photometric:
         height, width = rgb.shape[:2]
         gain = self.gain * (1 + self.drift * math.sin(2 * math.pi * frame / max(frames, 1) + self.drift_phase))
         y, x = np.mgrid[0:height, 0:width]
-        radius2 = ((x - (width - 1) / 2) ** 2 + (y - (height - 1) / 2) ** 2) / (((width - 1) / 2) ** 2 + ((height - 1) / 2) ** 2)
+        half_w, half_h = (width - 1) / 2, (height - 1) / 2
+        radius2 = ((x - half_w) ** 2 + (y - half_h) ** 2) / (half_w ** 2 + half_h ** 2)  # 1 in the corners
         image = rgb * (gain * np.array(self.white_balance))[None, None] * (1 - self.vignetting * radius2)[..., None]
         image = cv2.GaussianBlur(image.astype(np.float32), (0, 0), self.blur_sigma)
         return image + rng.normal(0, self.noise_sigma, image.shape)
@@ -1700,7 +1784,8 @@ def resolve_settings(preset="tiny", num_scenes=None, sequences=None, frames=None
         settings["scenes"] = [order[i % len(order)] for i in range(int(num_scenes))]
     unknown = [k for k in settings["scenes"] if k not in SCENE_KINDS]
     if unknown:
-        raise C2FError(f"preset '{preset}': unknown scene kind(s) {', '.join(unknown)} (known: {', '.join(SCENE_KINDS)})")
+        raise C2FError(f"preset '{preset}': unknown scene kind(s) {', '.join(unknown)} "
+                       f"(known: {', '.join(SCENE_KINDS)})")
     if sequences is not None:
         settings["sequences"] = int(sequences)
     if settings["sequences"] < 2:
@@ -1717,7 +1802,8 @@ def resolve_settings(preset="tiny", num_scenes=None, sequences=None, frames=None
     if width is not None:
         settings["width"], settings["height"] = int(width), int(height)
     if not (8 <= settings["width"] <= 4096 and 8 <= settings["height"] <= 4096):
-        raise C2FError(f"--width/--height must be between 8 and 4096 pixels, got {settings['width']}×{settings['height']}")
+        raise C2FError(f"--width/--height must be between 8 and 4096 pixels, "
+                       f"got {settings['width']}×{settings['height']}")
     if photometric is not None:
         settings["photometric"] = bool(photometric)
     return settings
@@ -1810,7 +1896,8 @@ def _render_scene(out: Path, scene: Scene, index: int, seed: int, settings: dict
         photo = Photometric.draw(_rng(seed, index, 4, number)) if settings["photometric"] else None
         for frame, pose in enumerate(poses):
             view = render_view(scene, camera, pose, rays)
-            rgb = view.rgb if photo is None else photo.apply(view.rgb, frame, frames, _rng(seed, index, 5, number, frame))
+            rgb = view.rgb if photo is None else photo.apply(view.rgb, frame, frames,
+                                                             _rng(seed, index, 5, number, frame))
             write_frame(seq_dir / f"frame-{frame:06d}", rgb, view.depth, pose)
             if bar is not None:
                 bar.update(1)
