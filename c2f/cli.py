@@ -21,7 +21,7 @@ def _synth(args) -> None:
     out = render_dataset(args.out, preset=args.preset, seed=args.seed, num_scenes=args.scenes,
                          sequences=args.sequences, frames=args.frames, width=args.width,
                          height=args.height, photometric=False if args.no_photometric else None,
-                         progress=not args.quiet)
+                         progress=not args.quiet, frame_stride=args.frame_stride)
     print(f"rendered {args.preset} (seed {args.seed}) into {out}; labels: {out / 'train.csv'}, {out / 'test.csv'}")
 
 
@@ -137,6 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--frames", type=int, help="frames per sequence (default: the preset's)")
     synth.add_argument("--width", type=int, help="image width in pixels")
     synth.add_argument("--height", type=int, help="image height in pixels")
+    synth.add_argument("--frame-stride", type=int,
+                       help="keep every N-th pose of a longer walk (default: the preset's; tiny uses 5)")
     synth.add_argument("--no-photometric", action="store_true", help="turn off exposure changes, noise and vignetting")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")
     synth.set_defaults(run=_synth)

@@ -28,8 +28,9 @@ SMALL = dict(preset="tiny", num_scenes=2, sequences=2, frames=4, width=64, heigh
 
 @pytest.fixture(scope="module")
 def small_render(tmp_path_factory) -> Path:
-    """2 scenes (office_a, courtyard_b) × 2 sequences × 4 frames at 64×48, photometric effects off."""
-    return render_dataset(tmp_path_factory.mktemp("synth") / "data", seed=3, **SMALL)
+    """2 scenes (office_a, courtyard_b) × 2 sequences × 4 frames at 64×48, photometric effects off,
+    every step of the walk kept (frame_stride 1) so that neighbouring frames overlap."""
+    return render_dataset(tmp_path_factory.mktemp("synth") / "data", seed=3, frame_stride=1, **SMALL)
 
 
 def _scenes(root: Path) -> list[dict]:
@@ -465,3 +466,21 @@ def test_default_cache_root_honours_the_environment(tmp_path, monkeypatch):
     monkeypatch.delenv("C2F_DATA_CACHE")
     import c2f
     assert synthetic.default_cache_root() == Path(c2f.__file__).resolve().parents[1] / "data" / "cache"
+
+
+def test_held_out_sequences_revisit_the_places_the_training_sequences_saw():
+    """As in 7-Scenes, test sequences cover the same space as the training ones (an absolute pose
+    regressor cannot extrapolate to unseen parts of a scene). Uses the cached ``tiny`` render."""
+    from c2f.data.labels import read_labels
+    from c2f.data.synthetic import ensure_rendered
+
+    root = ensure_rendered("tiny", seed=0)
+    train, test = read_labels(root / "train.csv"), read_labels(root / "test.csv")
+    for scene in train.scene_names:
+        seen = train.position[np.array([s == scene for s in train.scene])]
+        query = test.position[np.array([s == scene for s in test.scene])]
+        nearest = np.linalg.norm(query[:, None, :2] - seen[None, :, :2], axis=2).min(axis=1)
+        extent = np.ptp(seen[:, :2], axis=0).max()
+        assert np.median(nearest) < 0.05 * extent, (scene, np.median(nearest), extent)
+        assert {q for s, q in zip(train.scene, train.seq) if s == scene}.isdisjoint(
+            {q for s, q in zip(test.scene, test.seq) if s == scene})  # whole sequences held out

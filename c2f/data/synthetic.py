@@ -70,24 +70,24 @@ import numpy as np
 from c2f.errors import C2FError
 
 #: Bump when the renderer's output changes, so cached renders are redone.
-RENDERER_VERSION = 1
+RENDERER_VERSION = 2
 
 #: Size presets. ``scenes`` lists scene kinds (see :data:`SCENE_KINDS`); scene ``i`` is named
 #: ``<kind>_<letter i>``. ``test_sequences`` whole sequences per scene are held out for testing.
 SYNTH_PRESETS: dict[str, dict] = {
     "tiny": {
         "scenes": ["office", "courtyard", "lounge", "hall"],
-        "sequences": 3, "test_sequences": 1, "frames": 48,
+        "sequences": 3, "test_sequences": 1, "frames": 48, "frame_stride": 5,
         "width": 128, "height": 96, "photometric": True,
     },
     "small": {
         "scenes": ["office", "courtyard", "kitchen", "hall", "plaza"],
-        "sequences": 4, "test_sequences": 1, "frames": 80,
+        "sequences": 4, "test_sequences": 1, "frames": 80, "frame_stride": 3,
         "width": 160, "height": 120, "photometric": True,
     },
     "bench": {
         "scenes": ["office", "courtyard", "kitchen", "plaza", "lounge", "street", "hall"],
-        "sequences": 5, "test_sequences": 2, "frames": 120,
+        "sequences": 5, "test_sequences": 2, "frames": 120, "frame_stride": 2,
         "width": 160, "height": 120, "photometric": True,
     },
 }
@@ -1667,8 +1667,17 @@ def camera_trajectory(scene: Scene, frames: int, rng: np.random.Generator) -> np
         points = np.array(waypoints)
         dense_params = np.linspace(0, len(points) - 1, 200 * (len(points) - 1) + 1)
         dense = _catmull_rom(points, dense_params)
-        if not np.all(walk.is_free(dense, 0.7 * walk.margin)):
-            continue
+        blocked = np.nonzero(~walk.is_free(dense, 0.7 * walk.margin))[0]
+        if len(blocked):
+            # keep the free part before the first waypoint leg the spline cuts through an obstacle
+            keep = int(dense_params[blocked[0]])  # waypoints 0..keep are reached freely
+            if keep < 1:
+                continue
+            points = points[: keep + 1]
+            dense_params = np.linspace(0, len(points) - 1, 200 * (len(points) - 1) + 1)
+            dense = _catmull_rom(points, dense_params)
+            if not np.all(walk.is_free(dense, 0.7 * walk.margin)):
+                continue
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
         if best is None or arc[-1] > best[3][-1]:
             best = (points, dense_params, dense, arc)
@@ -1771,7 +1780,7 @@ def format_pose(matrix: np.ndarray) -> str:
 # ---------------------------------------------------------------------------------------------
 
 def resolve_settings(preset="tiny", num_scenes=None, sequences=None, frames=None, width=None,
-                     height=None, photometric=None) -> dict:
+                     height=None, photometric=None, frame_stride=None) -> dict:
     """A preset's settings with the given overrides, checked (bad values are user errors)."""
     if preset not in SYNTH_PRESETS:
         raise C2FError(f"unknown synthetic preset '{preset}': expected one of {', '.join(SYNTH_PRESETS)}")
@@ -1806,6 +1815,10 @@ def resolve_settings(preset="tiny", num_scenes=None, sequences=None, frames=None
                        f"got {settings['width']}×{settings['height']}")
     if photometric is not None:
         settings["photometric"] = bool(photometric)
+    if frame_stride is not None:
+        settings["frame_stride"] = int(frame_stride)
+    if settings.setdefault("frame_stride", 1) < 1:
+        raise C2FError(f"--frame-stride must be at least 1, got {settings['frame_stride']}")
     return settings
 
 
@@ -1836,7 +1849,7 @@ def _clear_previous_render(out: Path) -> None:
 
 
 def render_dataset(out_dir, preset="tiny", seed=0, num_scenes=None, sequences=None, frames=None, width=None,
-                   height=None, photometric=None, progress=False) -> Path:
+                   height=None, photometric=None, progress=False, frame_stride=None) -> Path:
     """Render a preset's scenes into ``out_dir`` in the 7-Scenes layout and return ``out_dir``.
 
     Writes ``SCENE/seq-NN/frame-XXXXXX.{color.png,depth.png,pose.txt}``, ``SCENE/TrainSplit.txt``
@@ -1851,7 +1864,7 @@ def render_dataset(out_dir, preset="tiny", seed=0, num_scenes=None, sequences=No
     from c2f.data.labels import write_labels
     from c2f.data.sevenscenes import prepare_7scenes
 
-    settings = resolve_settings(preset, num_scenes, sequences, frames, width, height, photometric)
+    settings = resolve_settings(preset, num_scenes, sequences, frames, width, height, photometric, frame_stride)
     out = Path(out_dir)
     _clear_previous_render(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -1891,7 +1904,11 @@ def _render_scene(out: Path, scene: Scene, index: int, seed: int, settings: dict
     for number in numbers:
         seq_dir = scene_dir / f"seq-{number:02d}"
         seq_dir.mkdir(parents=True, exist_ok=True)
-        poses = camera_trajectory(scene, frames, _rng(seed, index, 3, number))
+        # Every ``frame_stride``-th pose of a longer walk: a short sequence still sweeps the whole
+        # scene (as a 7-Scenes sequence of ~1000 frames does), so held-out sequences revisit the
+        # places the training sequences saw instead of wandering into unseen corners.
+        stride = settings["frame_stride"]
+        poses = camera_trajectory(scene, (frames - 1) * stride + 1, _rng(seed, index, 3, number))[::stride]
         positions.append(poses[:, :3, 3])
         photo = Photometric.draw(_rng(seed, index, 4, number)) if settings["photometric"] else None
         for frame, pose in enumerate(poses):
