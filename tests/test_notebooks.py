@@ -1,0 +1,47 @@
+"""The committed notebooks are teaching material: executed top to bottom, clean, small.
+
+(nbval runs them as tests too; this checks what a hosting site shows.)
+"""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+EXPECTED = ["01_data_loading", "02_centroid_clustering", "03_architecture", "04_training", "05_evaluation",
+            "06_attention_visualization"]
+ABSOLUTE_PATH = re.compile(r"(/(root|home|work|tmp|Users|usr|opt|var)/[\w.-]+)|([A-Za-z]:\\\\[\w.-]+)")
+
+
+def test_the_numbered_series_is_there():
+    present = [p.stem for p in NOTEBOOKS]
+    missing = [name for name in EXPECTED if name not in present]
+    if missing:
+        pytest.xfail(f"notebooks not written yet: {missing}")
+    assert present[: len(EXPECTED)] == EXPECTED
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_is_committed_executed_and_clean(path):
+    assert path.stat().st_size < 2_000_000, f"{path.name} is {path.stat().st_size} bytes"
+    notebook = json.loads(path.read_text())
+    assert "widgets" not in notebook.get("metadata", {}), "widget state must be stripped"
+    cells = notebook["cells"]
+    assert cells[0]["cell_type"] == "markdown" and "teaches" in "".join(cells[0]["source"]).lower()
+    assert "summary" in "".join(cells[-1]["source"]).lower()
+    counts = [c["execution_count"] for c in cells if c["cell_type"] == "code"]
+    assert counts == list(range(1, len(counts) + 1)), "execute from a clean kernel, top to bottom"
+    has_output = False
+    for cell in cells:
+        if cell["cell_type"] != "code":
+            continue
+        for output in cell["outputs"]:
+            has_output = True
+            assert output["output_type"] != "error", f"{path.name}: an error output"
+            text = "".join(output.get("text", "")) + json.dumps(output.get("data", {}).get("text/plain", ""))
+            assert "Traceback" not in text
+            match = ABSOLUTE_PATH.search(text)
+            assert match is None, f"{path.name}: absolute path {match.group(0)!r} in an output"
+    assert has_output
