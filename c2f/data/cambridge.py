@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from c2f.data.labels import Labels, write_labels
+from c2f.data.labels import Labels, scene_folders, write_labels
 from c2f.errors import C2FError
 
 SPLIT_FILES = {"train": "dataset_train.txt", "test": "dataset_test.txt"}
@@ -47,11 +47,6 @@ HEADER_LINES = 3
 FIELDS = ("ImageFile", "X", "Y", "Z", "W", "P", "Q", "R")
 #: A quaternion shorter than this is treated as zero (it has no direction to normalise to).
 MIN_QUATERNION_NORM = 1e-8
-
-
-def find_scenes(root: Path) -> list[str]:
-    """Subfolders of ``root`` that hold a ``dataset_train.txt``, sorted."""
-    return sorted(p.name for p in root.iterdir() if p.is_dir() and (p / SPLIT_FILES["train"]).is_file())
 
 
 def read_split_file(path: Path, scene: str, split: str, check_images: bool = True) -> list[tuple]:
@@ -114,18 +109,7 @@ def prepare_cambridge(root, scenes=None, check_images: bool = True) -> Labels:
     to ``root``, so ``root`` is also the data root of the resulting table.
     """
     root = Path(root)
-    if not root.is_dir():
-        raise C2FError(f"{root}: Cambridge root is not a folder")
-    if scenes is None:
-        names = find_scenes(root)
-        if not names:
-            raise C2FError(f"{root}: no scene folders with a {SPLIT_FILES['train']} "
-                           f"(expected e.g. {root / 'KingsCollege' / SPLIT_FILES['train']})")
-    else:
-        names = sorted(dict.fromkeys(scenes))
-        missing = [name for name in names if not (root / name).is_dir()]
-        if missing:
-            raise C2FError(f"{root}: requested scene folder(s) not found: {', '.join(missing)}")
+    names = scene_folders(root, SPLIT_FILES["train"], scenes, "Cambridge", "KingsCollege")
     rows = [row for name in names for split, file_name in SPLIT_FILES.items()
             for row in read_split_file(root / name / file_name, name, split, check_images)]
     return Labels(

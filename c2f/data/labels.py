@@ -214,3 +214,23 @@ def check_images_exist(labels: Labels, data_root) -> None:
         shown = "; ".join(f"{labels.where(i)}: {root / labels.img_path[i]}" for i in missing[:5])
         more = f" (and {len(missing) - 5} more)" if len(missing) > 5 else ""
         raise C2FError(f"{len(missing)} image(s) listed in {labels.source} are missing: {shown}{more}")
+
+
+def scene_folders(root, marker: str, scenes=None, dataset: str = "data set", example: str = "scene") -> list[str]:
+    """The scene folders of a raw data set: every subfolder of ``root`` holding ``marker``
+    (sorted), or the requested ``scenes``. A missing root, no scene at all, or a requested
+    scene that is not a folder is a :class:`C2FError`."""
+    root = Path(root)
+    if not root.is_dir():
+        raise C2FError(f"{root}: {dataset} root is not a folder")
+    if scenes is None:
+        names = sorted(p.name for p in root.iterdir() if p.is_dir() and (p / marker).is_file())
+        if not names:
+            raise C2FError(f"{root}: no scene folders with a {marker} (expected e.g. {root / example / marker})")
+        return names
+    names = sorted(dict.fromkeys(scenes))
+    missing = [name for name in names if not (root / name).is_dir()]
+    if missing:
+        raise C2FError(f"{root}: requested scene folder(s) not found: {', '.join(missing)}")
+    return names
+

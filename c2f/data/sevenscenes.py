@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from c2f.data.labels import Labels, write_labels
+from c2f.data.labels import Labels, scene_folders, write_labels
 from c2f.errors import C2FError
 from c2f.geometry import matrix_to_quaternion
 
@@ -149,11 +149,6 @@ def pose_matrix_to_row(matrix: np.ndarray, path: Path) -> tuple[np.ndarray, np.n
     return matrix[:3, 3].copy(), matrix_to_quaternion(rotation)
 
 
-def find_scenes(root: Path) -> list[str]:
-    """Subfolders of ``root`` that hold a ``TrainSplit.txt``, sorted."""
-    return sorted(p.name for p in root.iterdir() if p.is_dir() and (p / TRAIN_SPLIT_FILE).is_file())
-
-
 def _scene_rows(root: Path, scene: str) -> list[tuple]:
     """``(scene, split, seq, img_path, t, q)`` of every frame of one scene, sorted by sequence and frame."""
     scene_dir = root / scene
@@ -203,18 +198,7 @@ def prepare_7scenes(root, scenes=None) -> Labels:
     to ``root``, so ``root`` is also the data root of the resulting table.
     """
     root = Path(root)
-    if not root.is_dir():
-        raise C2FError(f"{root}: 7-Scenes root is not a folder")
-    if scenes is None:
-        names = find_scenes(root)
-        if not names:
-            raise C2FError(f"{root}: no scene folders with a {TRAIN_SPLIT_FILE} "
-                           f"(expected e.g. {root / 'chess' / TRAIN_SPLIT_FILE})")
-    else:
-        names = sorted(dict.fromkeys(scenes))
-        missing = [name for name in names if not (root / name).is_dir()]
-        if missing:
-            raise C2FError(f"{root}: requested scene folder(s) not found: {', '.join(missing)}")
+    names = scene_folders(root, TRAIN_SPLIT_FILE, scenes, "7-Scenes", "chess")
     rows = [row for name in names for row in _scene_rows(root, name)]
     return Labels(
         scene=[r[0] for r in rows], split=[r[1] for r in rows], seq=[r[2] for r in rows],
