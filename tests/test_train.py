@@ -187,3 +187,23 @@ def test_predict_and_evaluate_agree(mini_data, tmp_path):
     assert result.returncode == 0, result.stderr
     line = json.loads(result.stdout.strip().splitlines()[-1])
     assert set(line) == {"image", "scene", "t", "q"} and line["scene"] == first[2]
+
+
+def test_initialise_from_ms_transformer_and_freeze_by_pattern(mini_data, tmp_path):
+    """c2f starts from an MS-Transformer run (the paper's recipe); frozen parameters never move."""
+    quiet = {"log": lambda *_: None}
+    ms = train(config_for_tests(epochs=1, **{"model.position_clusters": 0, "model.orientation_clusters": 0}),
+               mini_data, mini_data / "train.csv", tmp_path / "ms", **quiet)
+    ms_weights = load_checkpoint(ms)["model"]
+    c2f = train(config_for_tests(epochs=1, init_from=str(ms), freeze='["backbone.*","position_transformer.*"]'),
+                mini_data, mini_data / "train.csv", tmp_path / "c2f", **quiet)
+    weights = load_checkpoint(c2f)["model"]
+    frozen = [k for k in weights if k.startswith(("backbone.", "position_transformer.")) and "running" not in k
+              and "num_batches" not in k]
+    assert frozen and all(torch.equal(weights[k], ms_weights[k]) for k in frozen)
+    moved = [k for k in weights if k.startswith("orientation_transformer.") and weights[k].is_floating_point()]
+    assert any(not torch.equal(weights[k], ms_weights[k]) for k in moved)
+    assert weights["position_cluster_classifier.weight"].shape[0] == 2  # the new heads exist and were trained
+    with pytest.raises(C2FError, match="match no parameter"):
+        train(config_for_tests(epochs=1, freeze='["nothing.*"]'), mini_data, mini_data / "train.csv",
+              tmp_path / "bad", **quiet)
