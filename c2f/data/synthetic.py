@@ -70,7 +70,7 @@ import numpy as np
 from c2f.errors import C2FError
 
 #: Bump when the renderer's output changes, so cached renders are redone.
-RENDERER_VERSION = 2
+RENDERER_VERSION = 3
 
 #: Size presets. ``scenes`` lists scene kinds (see :data:`SCENE_KINDS`); scene ``i`` is named
 #: ``<kind>_<letter i>``. ``test_sequences`` whole sequences per scene are held out for testing.
@@ -1637,8 +1637,21 @@ def _next_waypoint(walk: WalkSpace, waypoints: list, rng: np.random.Generator, c
     return candidates[index[0]]
 
 
-def camera_trajectory(scene: Scene, frames: int, rng: np.random.Generator) -> np.ndarray:
+def look_targets(scene: Scene, rng: np.random.Generator, count: int = 5) -> np.ndarray:
+    """A scene's points of interest (count×3): the places every sequence of the scene looks at.
+
+    People filming a room keep pointing the camera at the same things; sharing the look-at
+    targets between sequences gives the held-out sequences viewpoints (position *and* heading)
+    that the training sequences also saw, as in 7-Scenes, instead of headings drawn afresh.
+    """
+    return rng.uniform(scene.walk.look_lo, scene.walk.look_hi, (count, 3))
+
+
+def camera_trajectory(scene: Scene, frames: int, rng: np.random.Generator, targets: np.ndarray | None = None) -> np.ndarray:
     """Camera-to-world poses (frames×4×4) of a handheld walk through the scene's free space.
+
+    With ``targets`` (see :func:`look_targets`) each waypoint looks at one of them, jittered by
+    5% of the scene's size; without, at a random point of the look-at box.
 
     A spline through random waypoints, each reachable from the previous by a straight free
     segment, is resampled at equal arc length (``walk.step`` metres apart). The camera looks
@@ -1697,8 +1710,11 @@ def camera_trajectory(scene: Scene, frames: int, rng: np.random.Generator) -> np
     yaws, pitches = [], []
     mean_height = rng.uniform(*walk.heights)
     for k, point in enumerate(points):
-        for _ in range(100):
-            target = rng.uniform(walk.look_lo, walk.look_hi)
+        for attempt in range(100):
+            if targets is not None and attempt < 50:
+                target = targets[rng.integers(len(targets))] + rng.normal(0.0, 0.05 * size, 3) * [1, 1, 0.3]
+            else:
+                target = rng.uniform(walk.look_lo, walk.look_hi)
             offset = target[:2] - point
             if np.linalg.norm(offset) >= walk.min_view:
                 break
@@ -1900,6 +1916,7 @@ def _render_scene(out: Path, scene: Scene, index: int, seed: int, settings: dict
     test = sorted(int(n) for n in _rng(seed, index, 2).choice(numbers, settings["test_sequences"], replace=False))
     train = [n for n in numbers if n not in test]
     rays = camera.rays()
+    targets = look_targets(scene, _rng(seed, index, 6))
     positions = []
     for number in numbers:
         seq_dir = scene_dir / f"seq-{number:02d}"
@@ -1908,7 +1925,8 @@ def _render_scene(out: Path, scene: Scene, index: int, seed: int, settings: dict
         # scene (as a 7-Scenes sequence of ~1000 frames does), so held-out sequences revisit the
         # places the training sequences saw instead of wandering into unseen corners.
         stride = settings["frame_stride"]
-        poses = camera_trajectory(scene, (frames - 1) * stride + 1, _rng(seed, index, 3, number))[::stride]
+        poses = camera_trajectory(scene, (frames - 1) * stride + 1, _rng(seed, index, 3, number),
+                                  targets)[::stride]
         positions.append(poses[:, :3, 3])
         photo = Photometric.draw(_rng(seed, index, 4, number)) if settings["photometric"] else None
         for frame, pose in enumerate(poses):
