@@ -74,27 +74,42 @@ def error_cdf_figure(errors_by_scene: dict):
     return figure
 
 
-def loss_curves_figure(metrics: list[dict]):
-    """Every loss term, and the learnable weights s_x, s_q, against the training step."""
+def _smoothed(values, window: int) -> np.ndarray:
+    """Running mean over ``window`` logged steps (shorter at the start), to read a noisy curve."""
+    values = np.asarray(values, dtype=float)
+    cumulative = np.concatenate([[0.0], np.cumsum(values)])
+    counts = np.minimum(np.arange(1, len(values) + 1), window)
+    return (cumulative[1:] - cumulative[np.arange(1, len(values) + 1) - counts]) / counts
+
+
+def loss_curves_figure(metrics: list[dict], window: int = 5):
+    """The loss against the training step: the total and the pose loss (which the learned
+    weights can push below zero), every non-negative term on a log scale, and s_x, s_q.
+    Thin lines are the logged values, thick ones their running mean."""
     plt = _pyplot()
     records = [m for m in metrics if "total" in m]
     steps = [m["step"] for m in records]
-    terms = [k for k in ("total", "pose", "position", "orientation", "scene_nll", "position_cluster_nll",
-                         "orientation_cluster_nll") if k in records[0]]
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.4))
-    for term in terms:
-        left.plot(steps, [m[term] for m in records], label=term)
-    left.set_xlabel("step")
-    left.set_ylabel("loss term")
-    left.set_yscale("symlog", linthresh=0.1)
-    left.legend(fontsize=7)
-    left.grid(alpha=0.3)
-    for weight in ("s_x", "s_q"):
-        right.plot(steps, [m[weight] for m in records], label=weight)
-    right.set_xlabel("step")
-    right.set_ylabel("learnable weight")
-    right.legend(fontsize=8)
-    right.grid(alpha=0.3)
+    figure, (left, middle, right) = plt.subplots(1, 3, figsize=(13, 3.4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+    def draw(ax, keys):
+        for colour, key in zip(colours, keys):
+            values = [m[key] for m in records]
+            ax.plot(steps, values, color=colour, linewidth=0.6, alpha=0.4)
+            ax.plot(steps, _smoothed(values, window), color=colour, linewidth=1.8, label=key)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+
+    draw(left, ["total", "pose"])
+    left.set_ylabel("loss")
+    terms = [k for k in ("position", "orientation", "scene_nll", "position_cluster_nll", "orientation_cluster_nll")
+             if k in records[0] and any(m[k] > 0 for m in records)]
+    draw(middle, terms)
+    middle.set_yscale("log")
+    middle.set_ylabel("term (position in m)")
+    draw(right, ["s_x", "s_q"])
+    right.set_ylabel("learned weight s")
     figure.tight_layout()
     return figure
 

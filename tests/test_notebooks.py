@@ -16,11 +16,7 @@ ABSOLUTE_PATH = re.compile(r"(/(root|home|work|tmp|Users|usr|opt|var)/[\w.-]+)|(
 
 
 def test_the_numbered_series_is_there():
-    present = [p.stem for p in NOTEBOOKS]
-    missing = [name for name in EXPECTED if name not in present]
-    if missing:
-        pytest.xfail(f"notebooks not written yet: {missing}")
-    assert present[: len(EXPECTED)] == EXPECTED
+    assert [p.stem for p in NOTEBOOKS][: len(EXPECTED)] == EXPECTED
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
