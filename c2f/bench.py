@@ -7,19 +7,91 @@ matrix-multiply rate that the forward pass reaches.
 
 Paper facts used for comparison: 74.6 MB for the 6-layer model and 40.8 MB for the 2+2-layer
 model (the authors' code really holds 74.3 MB, 4.46 M floats of it in backbone parts that are
-computed and never used; we do not build those).
+computed and never used; we do not build those). The paper gives no runtime we could set
+beside ours on this hardware, so none is printed.
+
+Next to fp32, each row has the same forward under bfloat16 autocast where the processor (or
+GPU) has native bf16 matrix units (``bf16_supported``); ``pose_difference`` says how far the
+bf16 pose moves from the fp32 one. ``train_throughput`` times full optimiser steps (forward,
+C2F loss, backward, Adam) on random images at a preset's crop size.
+
+On a shared machine, timings of a multi-threaded forward pass swing by large factors when other
+processes hold the cores (each parallel region waits for its slowest thread); note the load
+(``os.getloadavg``, stored in the study) beside any number you quote.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
 import platform
 import statistics
 import time
+from pathlib import Path
 
 import torch
 
 PAPER_SIZE_MB = {2: 40.8, 6: 74.6}
 SCENE_COUNTS = (1, 4, 7, 10, 100, 500, 1000)
+# A latency study small enough for a test or a smoke run: every field, none of the waiting.
+QUICK_LATENCY = {"scene_counts": (1, 7), "layer_counts": (2,), "repeats": 2, "warmup": 1, "image_size": 64}
+LATENCY_ROW_FIELDS = ("layers", "scenes", "parameters", "size_mb", "paper_size_mb", "gflops", "ms", "floor_ms",
+                      "fraction_of_fp32_rate", "bf16_ms", "bf16_speedup", "fraction_of_bf16_rate")
+# Scenes of the data each preset is meant for (the presets leave num_scenes to the data).
+PRESET_SCENES = {"tiny": 4, "7scenes": 7, "cambridge": 4, "all": 11}
+
+
+def bf16_supported(device="cpu") -> bool:
+    """Whether ``device`` has native bfloat16 matrix arithmetic (so bf16 autocast can pay off).
+
+    On a CPU that means AVX512-BF16 or AMX-BF16 instructions: without them oneDNN emulates bf16
+    through fp32 and autocast only adds conversions. On CUDA, ``torch.cuda.is_bf16_supported``.
+    """
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    capability = torch.backends.cpu.get_cpu_capability()
+    if "AMX" in capability.upper():
+        return True
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def pose_difference(model, images, dtype=torch.bfloat16) -> tuple[float, float]:
+    """(largest position difference, largest orientation difference in degrees) between the
+    pose under ``dtype`` autocast and the fp32 pose, over ``images``, in eval mode.
+
+    Quaternions are normalised before comparing (the model's are not unit length). An image
+    whose arg-max scene or cluster flips under bf16 jumps to another centroid: that shows here
+    as a large difference, as it would in deployment.
+    """
+    from c2f.geometry import orientation_error_deg, position_error
+
+    was_training = model.training
+    model.eval()
+    device_type = images.device.type
+    try:
+        with torch.inference_mode():
+            reference = model(images)["pose"].double().cpu().numpy()
+            with torch.autocast(device_type, dtype=dtype, enabled=dtype != torch.float32):
+                reduced = model(images)["pose"].double().cpu().numpy()
+    finally:
+        model.train(was_training)
+    position = float(position_error(reduced[:, :3], reference[:, :3]).max())
+    orientation = float(orientation_error_deg(reduced[:, 3:], reference[:, 3:]).max())
+    return position, orientation
+
+
+def _machine(rates) -> dict:
+    return {"processor": platform.processor() or platform.machine(), "cpu_capability":
+            torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None, **rates}
 
 
 def matmul_rate(dtype=torch.float32, size: int = 1024, seconds: float = 0.5) -> float:
@@ -84,12 +156,31 @@ def model_size(model) -> tuple[int, float]:
 
 
 def latency_study(scene_counts=SCENE_COUNTS, layer_counts=(2, 6), repeats: int = 10, image_size: int = 224,
-                  backbone: str = "efficientnet-b0", log=print) -> dict:
-    """Time, size and FLOPs of the paper's model for each number of scenes and layers."""
+                  backbone: str = "efficientnet-b0", log=print, bf16=None, threads=None, warmup: int = 3) -> dict:
+    """Time, size and FLOPs of the paper's model for each number of scenes and layers.
+
+    ``bf16``: also time bf16 autocast (None: where :func:`bf16_supported`). The result is a
+    JSON-serialisable dict; every row has every field of ``LATENCY_ROW_FIELDS`` (the bf16 ones
+    None when bf16 is not timed). ``floor_ms`` is the FLOP count at the measured fp32
+    matrix-multiply rate: no forward pass on this machine can be faster than that.
+    ``threads``: torch's intra-op threads for the study (None: leave as is). On a busy machine
+    use fewer threads than cores: a 2-thread forward pass with one core taken by another
+    process measured 4-15 times slower here than on 1 thread.
+    """
+    if threads is not None:
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            return latency_study(scene_counts, layer_counts, repeats, image_size, backbone, log, bf16, None, warmup)
+        finally:
+            torch.set_num_threads(previous)
     from c2f.model import C2FMSTransformer, ModelConfig
 
+    if bf16 is None:
+        bf16 = bf16_supported("cpu")
     torch.manual_seed(0)
-    rates = {"fp32_gflops": matmul_rate(torch.float32), "bf16_gflops": matmul_rate(torch.bfloat16)}
+    rates = {"fp32_gflops": matmul_rate(torch.float32),
+             "bf16_gflops": matmul_rate(torch.bfloat16) if bf16 else None}
     images = torch.randn(1, 3, image_size, image_size)
     rows = []
     for layers in layer_counts:
@@ -101,26 +192,187 @@ def latency_study(scene_counts=SCENE_COUNTS, layer_counts=(2, 6), repeats: int =
             model = C2FMSTransformer(config).eval()
             parameters, megabytes = model_size(model)
             flops = forward_flops(model, images)
-            seconds = median_forward_seconds(model, images, repeats=repeats)
+            seconds = median_forward_seconds(model, images, repeats=repeats, warmup=warmup)
             row = {"layers": layers, "scenes": scenes, "parameters": parameters, "size_mb": megabytes,
                    "paper_size_mb": PAPER_SIZE_MB.get(layers), "gflops": flops / 1e9, "ms": 1000 * seconds,
-                   "fraction_of_fp32_rate": flops / seconds / 1e9 / rates["fp32_gflops"]}
+                   "floor_ms": 1000 * flops / 1e9 / rates["fp32_gflops"],
+                   "fraction_of_fp32_rate": flops / seconds / 1e9 / rates["fp32_gflops"],
+                   "bf16_ms": None, "bf16_speedup": None, "fraction_of_bf16_rate": None}
+            if bf16:
+                bf16_seconds = median_forward_seconds(model, images, repeats=repeats, warmup=warmup,
+                                                      autocast_dtype=torch.bfloat16)
+                row.update(bf16_ms=1000 * bf16_seconds, bf16_speedup=seconds / bf16_seconds,
+                           fraction_of_bf16_rate=flops / bf16_seconds / 1e9 / rates["bf16_gflops"])
             rows.append(row)
             if log:
-                log(f"layers {layers} scenes {scenes:>5}: {row['ms']:8.1f} ms  {row['gflops']:6.2f} GFLOP  "
-                    f"{row['size_mb']:6.1f} MB  {100 * row['fraction_of_fp32_rate']:5.1f}% of fp32 peak")
-    return {"machine": {"processor": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
-                        "torch": torch.__version__, **rates},
-            "image_size": image_size, "batch_size": 1, "repeats": repeats, "rows": rows}
+                text = (f"layers {layers} scenes {scenes:>5}: {row['ms']:8.1f} ms (floor {row['floor_ms']:6.1f})  "
+                        f"{row['gflops']:6.2f} GFLOP  {row['size_mb']:6.1f} MB  "
+                        f"{100 * row['fraction_of_fp32_rate']:5.1f}% of fp32 peak")
+                if bf16:
+                    text += f"  bf16 {row['bf16_ms']:8.1f} ms ({100 * row['fraction_of_bf16_rate']:5.1f}% of bf16 peak)"
+                log(text)
+    return {"machine": _machine(rates), "image_size": image_size, "batch_size": 1, "repeats": repeats,
+            "backbone": backbone, "rows": rows}
+
+
+def run_latency(out=None, quick: bool = False, threads=None, log=print) -> dict:
+    """``bench latency``: the full study (or ``QUICK_LATENCY`` with ``quick``), saved as JSON to ``out``."""
+    settings = dict(QUICK_LATENCY) if quick else {}
+    study = latency_study(log=log, threads=threads, **settings)
+    study["quick"] = bool(quick)
+    if out is not None:
+        write_json(study, out)
+    return study
+
+
+def write_json(study: dict, path) -> Path:
+    """Write a study dict as indented JSON (creating folders); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(study, indent=2) + "\n")
+    return path
 
 
 def format_latency(study: dict) -> str:
+    """The latency study as a text table (paper sizes beside ours; bf16 columns when timed)."""
     machine = study["machine"]
+    with_bf16 = machine.get("bf16_gflops") is not None
+    bf16_rate = f", bf16 {machine['bf16_gflops']:.0f} GFLOP/s" if with_bf16 else " (bf16 not timed)"
+    load = machine.get("load_average")
     lines = [f"forward pass, batch 1, {study['image_size']}×{study['image_size']}, {machine['threads']} thread(s); "
-             f"matmul rate fp32 {machine['fp32_gflops']:.0f} GFLOP/s, bf16 {machine['bf16_gflops']:.0f} GFLOP/s",
-             f"{'layers':>6}{'scenes':>8}{'ms':>9}{'GFLOP':>8}{'MB':>8}{'paper MB':>10}{'% fp32 peak':>13}"]
+             f"matmul rate fp32 {machine['fp32_gflops']:.0f} GFLOP/s{bf16_rate}"
+             + (f"; load average {load[0]:.2f}" if load else ""),
+             f"{'layers':>6}{'scenes':>8}{'ms':>9}{'floor ms':>10}{'GFLOP':>8}{'MB':>8}{'paper MB':>10}"
+             f"{'% fp32 peak':>13}" + (f"{'bf16 ms':>10}{'speed-up':>10}{'% bf16 peak':>13}" if with_bf16 else "")]
     for row in study["rows"]:
         paper = f"{row['paper_size_mb']:.1f}" if row["paper_size_mb"] else "-"
-        lines.append(f"{row['layers']:>6}{row['scenes']:>8}{row['ms']:>9.1f}{row['gflops']:>8.2f}"
-                     f"{row['size_mb']:>8.1f}{paper:>10}{100 * row['fraction_of_fp32_rate']:>13.1f}")
+        line = (f"{row['layers']:>6}{row['scenes']:>8}{row['ms']:>9.1f}{row.get('floor_ms', float('nan')):>10.1f}"
+                f"{row['gflops']:>8.2f}{row['size_mb']:>8.1f}{paper:>10}{100 * row['fraction_of_fp32_rate']:>13.1f}")
+        if with_bf16 and row.get("bf16_ms") is not None:
+            line += f"{row['bf16_ms']:>10.1f}{row['bf16_speedup']:>9.2f}×{100 * row['fraction_of_bf16_rate']:>13.1f}"
+        lines.append(line)
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- training throughput
+
+
+def _train_config(preset):
+    from c2f.train import TrainConfig, load_preset
+
+    return preset if isinstance(preset, TrainConfig) else load_preset(preset)
+
+
+def train_throughput(preset="tiny", steps: int = 3, batch_size: int = 8, dtype=None, warmup: int = 1,
+                     num_scenes=None, model_overrides=None, device="cpu") -> float:
+    """Images per second of full training steps for a preset's model at its crop size.
+
+    Each step: forward in training mode with ground-truth scene and cluster ids, the C2F loss
+    (preset's s_x, s_q), backward, one Adam step, with the preset's frozen parameters frozen.
+    ``dtype``: None/float32, or torch.bfloat16 for bf16 autocast of forward and loss (the
+    weights and the optimiser stay fp32). Random images and poses: the speed of a step does not
+    depend on what the pixels show. ``warmup`` untimed steps first. ``model_overrides`` replaces
+    model settings (e.g. a smaller width for a test); the backbone is never pretrained here.
+    """
+    import fnmatch
+
+    from c2f.loss import C2FLoss
+    from c2f.model import C2FMSTransformer, ModelConfig
+
+    config = _train_config(preset)
+    name = preset if isinstance(preset, str) else ""
+    values = {**config.model, **(model_overrides or {}), "pretrained_backbone": False}
+    if num_scenes or "num_scenes" not in values:
+        values["num_scenes"] = num_scenes or PRESET_SCENES.get(Path(name).stem, 7)
+    model_config = ModelConfig.from_dict(values, source=f"preset {name or 'config'}, model")
+    device = torch.device(device)
+    torch.manual_seed(0)
+    model = C2FMSTransformer(model_config).to(device).train()
+    for parameter_name, parameter in model.named_parameters():
+        if any(fnmatch.fnmatch(parameter_name, pattern) for pattern in config.freeze):
+            parameter.requires_grad_(False)
+    loss_fn = C2FLoss(config.s_x, config.s_q, learnable=config.learnable_loss_weights).to(device)
+    trainable = [p for p in list(model.parameters()) + list(loss_fn.parameters()) if p.requires_grad]
+    optimizer = torch.optim.Adam(trainable, lr=config.lr, betas=tuple(config.adam_betas), eps=config.adam_eps,
+                                 weight_decay=config.weight_decay)
+    generator = torch.Generator().manual_seed(0)
+    side = config.crop
+    scenes, kx, kq = model_config.num_scenes, model_config.position_clusters, model_config.orientation_clusters
+
+    def batch():
+        images = torch.randn(batch_size, 3, side, side, generator=generator)
+        pose = torch.randn(batch_size, 7, generator=generator)
+        ids = [torch.randint(0, max(count, 1), (batch_size,), generator=generator) for count in (scenes, kx, kq)]
+        return images.to(device), pose.to(device), [i.to(device) for i in ids]
+
+    def step(images, pose, ids):
+        scene, position_cluster, orientation_cluster = ids
+        position_cluster = position_cluster if kx else None
+        orientation_cluster = orientation_cluster if kq else None
+        with torch.autocast(device.type, dtype=dtype or torch.bfloat16,
+                            enabled=dtype is not None and dtype != torch.float32):
+            outputs = model(images, scene, position_cluster, orientation_cluster)
+            loss = loss_fn(outputs, pose, scene, position_cluster, orientation_cluster)["total"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        return loss
+
+    batches = [batch() for _ in range(warmup + steps)]
+    for index in range(warmup):
+        step(*batches[index])
+    start = time.perf_counter()
+    for index in range(warmup, warmup + steps):
+        loss = step(*batches[index])
+    elapsed = time.perf_counter() - start
+    if not torch.isfinite(loss):
+        raise RuntimeError(f"training loss became {loss.item()} while timing {name or 'a config'}")
+    return steps * batch_size / elapsed
+
+
+def train_study(presets=("tiny", "7scenes"), steps: int = 3, batch_size: int = 8, bf16=None, warmup: int = 1,
+                model_overrides=None, log=print) -> dict:
+    """Training throughput (images/s) in fp32 and, where supported, bf16 autocast, per preset."""
+    if bf16 is None:
+        bf16 = bf16_supported("cpu")
+    rows = []
+    for preset in presets:
+        config = _train_config(preset)
+        row = {"preset": str(preset), "crop": config.crop, "batch_size": batch_size, "steps": steps,
+               "fp32_images_per_s": train_throughput(preset, steps, batch_size, None, warmup,
+                                                     model_overrides=model_overrides),
+               "bf16_images_per_s": None, "bf16_speedup": None}
+        if bf16:
+            row["bf16_images_per_s"] = train_throughput(preset, steps, batch_size, torch.bfloat16, warmup,
+                                                        model_overrides=model_overrides)
+            row["bf16_speedup"] = row["bf16_images_per_s"] / row["fp32_images_per_s"]
+        rows.append(row)
+        if log:
+            log(format_train_row(row))
+    return {"machine": _machine({}), "rows": rows}
+
+
+def run_train(out=None, quick: bool = False, log=print) -> dict:
+    """``bench train``: both presets (``quick``: the tiny preset, batch 2, one step), saved as JSON."""
+    settings = {"presets": ("tiny",), "steps": 1, "batch_size": 2, "warmup": 1} if quick else {}
+    study = train_study(log=log, **settings)
+    study["quick"] = bool(quick)
+    if out is not None:
+        write_json(study, out)
+    return study
+
+
+def format_train_row(row: dict) -> str:
+    text = (f"{row['preset']:>10}  {row['crop']}px  batch {row['batch_size']}: "
+            f"fp32 {row['fp32_images_per_s']:7.2f} images/s")
+    if row.get("bf16_images_per_s") is not None:
+        text += f"  bf16 {row['bf16_images_per_s']:7.2f} images/s ({row['bf16_speedup']:.2f}×)"
+    return text
+
+
+def format_train(study: dict) -> str:
+    """The training study as text, one line per preset."""
+    return "\n".join(["training steps (forward, loss, backward, Adam) on random images"]
+                     + [format_train_row(row) for row in study["rows"]])

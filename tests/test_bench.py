@@ -1,0 +1,121 @@
+"""Benchmarks: the study dicts carry every field, and the bf16 path stays close to fp32.
+
+No timing is asserted (the machine is shared); what is asserted is structure, finiteness, and
+that bf16 autocast moves the pose by a small amount only.
+"""
+
+import json
+import math
+
+import pytest
+import torch
+
+from c2f.bench import (LATENCY_ROW_FIELDS, QUICK_LATENCY, bf16_supported, format_latency, format_train,
+                       latency_study, pose_difference, run_latency, train_study, train_throughput)
+from c2f.geometry import orientation_error_deg
+from c2f.model import C2FMSTransformer, ModelConfig
+
+SMALL_MODEL = {"d_model": 32, "heads": 4, "feedforward": 32, "head_hidden": 32, "position_encoder_layers": 1,
+               "position_decoder_layers": 1, "orientation_encoder_layers": 1, "orientation_decoder_layers": 1,
+               "position_clusters": 2, "orientation_clusters": 2}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One intra-op thread: on a shared 2-core box a 2-thread step waits on a busy core."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def small_model():
+    """A small model whose BatchNorm statistics come from a real batch (eval features are not ~0)."""
+    torch.manual_seed(0)
+    model = C2FMSTransformer(ModelConfig(num_scenes=3, backbone="efficientnet-lite0", **SMALL_MODEL))
+    for module in model.modules():
+        if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
+            module.momentum = 1.0
+    with torch.no_grad():
+        model.train()(torch.randn(4, 3, 64, 64), scene=torch.zeros(4), position_cluster=torch.zeros(4),
+                      orientation_cluster=torch.zeros(4))
+    model.set_centroids(torch.randn(3, 2, 3), torch.randn(3, 2, 4))
+    return model.eval()
+
+
+def test_bf16_supported_is_a_bool_and_false_for_unknown_devices():
+    assert isinstance(bf16_supported("cpu"), bool)
+    assert bf16_supported("meta") is False
+
+
+def test_pose_difference_is_zero_for_float32_and_small_for_bf16():
+    model = small_model()
+    images = torch.randn(4, 3, 64, 64, generator=torch.Generator().manual_seed(1))
+    # Same dtype: the function must find no difference (it compares like with like).
+    assert pose_difference(model, images, dtype=torch.float32) == pytest.approx((0.0, 0.0), abs=1e-6)
+    if not bf16_supported("cpu"):
+        pytest.skip("no native bf16 on this CPU")
+    with torch.inference_mode():
+        selected = model(images)
+        pose = selected["pose"]
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            reduced = model(images)
+    position, orientation = pose_difference(model, images)
+    assert math.isfinite(position) and math.isfinite(orientation)
+    same_selection = all(torch.equal(reduced[name], selected[name])
+                         for name in ("scene", "position_cluster", "orientation_cluster"))
+    if same_selection:
+        # bf16 keeps ~3 significant digits per operation; through an untrained backbone of 16
+        # blocks the residuals move by ~10 % of their size (measured 0.2 at a residual norm of
+        # 2.1). A bound of 25 % still fails for a broken cast (an unrelated output differs by
+        # ~100 %), and the angle stays well under the ~90° of unrelated quaternions.
+        scale = selected["position_residual"].norm(dim=1).max().item()
+        assert position < 0.25 * scale
+        assert orientation < 20.0
+    # The reported orientation difference is the geometry module's angle of the worst image.
+    expected = orientation_error_deg(reduced["pose"][:, 3:].double().numpy(), pose[:, 3:].double().numpy()).max()
+    assert orientation == pytest.approx(expected, abs=1e-9)
+
+
+def test_quick_latency_study_has_every_field_for_every_row(tmp_path):
+    study = run_latency(out=tmp_path / "latency.json", quick=True, threads=2, log=None)
+    saved = json.loads((tmp_path / "latency.json").read_text())
+    assert saved["rows"] == json.loads(json.dumps(study["rows"]))
+    assert [(row["layers"], row["scenes"]) for row in saved["rows"]] == [
+        (layers, scenes) for layers in QUICK_LATENCY["layer_counts"] for scenes in QUICK_LATENCY["scene_counts"]]
+    with_bf16 = saved["machine"]["bf16_gflops"] is not None
+    assert with_bf16 == bf16_supported("cpu")
+    for row in saved["rows"]:
+        assert set(LATENCY_ROW_FIELDS) <= set(row)
+        for name in ("ms", "floor_ms", "gflops", "size_mb", "fraction_of_fp32_rate"):
+            assert math.isfinite(row[name]) and row[name] > 0, name
+        assert row["paper_size_mb"] == {2: 40.8, 6: 74.6}[row["layers"]]
+        assert (row["bf16_ms"] is not None) == with_bf16
+        # The floor is the FLOP count at the measured rate.
+        assert row["floor_ms"] == pytest.approx(row["gflops"] / saved["machine"]["fp32_gflops"] * 1000)
+    # More scenes: more decoder queries, more parameters and more FLOPs.
+    one, seven = saved["rows"]
+    assert seven["parameters"] - one["parameters"] == 6 * 2 * 256  # two scene-query tables of d=256
+    assert seven["gflops"] > one["gflops"]
+    assert "paper MB" in format_latency(study) and "40.8" in format_latency(study)
+
+
+def test_latency_study_without_bf16_keeps_the_fields():
+    study = latency_study(scene_counts=(2,), layer_counts=(1,), repeats=1, image_size=64, log=None, bf16=False,
+                          threads=2)
+    (row,) = study["rows"]
+    assert set(LATENCY_ROW_FIELDS) <= set(row) and row["bf16_ms"] is None and row["paper_size_mb"] is None
+    assert torch.get_num_threads() == 1  # restored to the fixture's setting
+
+
+def test_train_throughput_is_positive_and_finite():
+    rate = train_throughput("tiny", steps=1, batch_size=2, warmup=1, model_overrides=SMALL_MODEL)
+    assert math.isfinite(rate) and rate > 0
+    study = train_study(presets=("tiny",), steps=1, batch_size=2, warmup=0, bf16=bf16_supported("cpu"),
+                        model_overrides=SMALL_MODEL, log=None)
+    (row,) = study["rows"]
+    assert row["crop"] == 96 and row["fp32_images_per_s"] > 0
+    if bf16_supported("cpu"):
+        assert row["bf16_images_per_s"] > 0 and row["bf16_speedup"] > 0
+    json.dumps(study)
+    assert "tiny" in format_train(study)
