@@ -120,6 +120,37 @@ def _demo(args) -> None:
     run_demo(args.out, overrides=args.set, seed=args.seed)
 
 
+
+def _bench(args) -> None:
+    import torch
+
+    from c2f import bench
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.study == "latency":
+        study = bench.run_latency(out=args.out, quick=args.quick, threads=args.threads, log=None)
+        print(bench.format_latency(study))
+    else:
+        study = bench.run_train(out=args.out, quick=args.quick, log=None)
+        print(bench.format_train(study))
+    if args.out:
+        print(f"written to {args.out}")
+
+
+def _export(args) -> None:
+    import torch
+
+    from c2f.export import check_onnx, export_onnx
+    from c2f.model import load_checkpoint_model
+
+    path = export_onnx(args.checkpoint, args.onnx, image_size=args.image_size, opset=args.opset)
+    model, checkpoint = load_checkpoint_model(args.checkpoint)
+    size = args.image_size or checkpoint["config"].get("crop", 224)
+    difference = check_onnx(model, path, torch.randn(2, 3, size, size))
+    print(f"wrote {path}; onnxruntime vs PyTorch on random images: max pose difference {difference:.2e}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m c2f",
@@ -211,6 +242,25 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="seed of the data and of training")
     demo.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a tiny-preset setting")
     demo.set_defaults(run=_demo)
+
+    bench = commands.add_parser("bench", help="benchmarks: forward latency vs scenes, training throughput",
+                                description="Print (and optionally save) measured numbers; nothing is asserted. "
+                                            "Time with fewer threads than free cores on a shared machine.")
+    bench.add_argument("study", choices=["latency", "train"], help="latency: the paper's scalability table; "
+                                                                   "train: images/s at batch 8, fp32 and bf16")
+    bench.add_argument("--out", type=Path, help="JSON file for the numbers")
+    bench.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
+    bench.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    bench.set_defaults(run=_bench)
+
+    export = commands.add_parser("export", help="export a checkpoint to ONNX and check it with onnxruntime",
+                                 description="Export the inference model (pose, scene, log-probabilities) to ONNX "
+                                             "with a dynamic batch size and compare onnxruntime with PyTorch.")
+    export.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
+    export.add_argument("--onnx", required=True, type=Path, help="ONNX file to write")
+    export.add_argument("--image-size", type=int, help="square input side (default: the checkpoint's crop)")
+    export.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    export.set_defaults(run=_export)
     return parser
 
 
