@@ -81,7 +81,7 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
     if progress:
         from tqdm.auto import tqdm
 
-        loader = tqdm(loader, desc="evaluate", unit="batch", dynamic_ncols=True)
+        loader = tqdm(loader, desc="evaluate", unit="batch", dynamic_ncols=True, mininterval=0.5)
     poses, scenes, true_poses, true_scenes, rows = [], [], [], [], []
     seconds = 0.0
     for batch in loader:

@@ -488,7 +488,10 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
     if is_main and config.progress:
         from tqdm.auto import tqdm
 
-        progress = tqdm(total=total_steps, initial=step, desc="train", unit="step", dynamic_ncols=True)
+        # at most two redraws a second: in a notebook every redraw is a widget message, and a
+        # flood of them can overflow the kernel's output queue (nbval then loses the cell's end)
+        progress = tqdm(total=total_steps, initial=step, desc="train", unit="step", dynamic_ncols=True,
+                        mininterval=0.5)
 
     module.train()
     window_start, window_images = time.perf_counter(), 0
@@ -515,7 +518,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
             window_images += config.batch_size * world_size
             if progress is not None:
                 progress.update(1)
-                progress.set_postfix(loss=f"{terms['total'].item():.3f}", epoch=epoch)
+                progress.set_postfix(loss=f"{terms['total'].item():.3f}", epoch=epoch, refresh=False)
             if is_main and (step % max(1, config.log_every) == 0 or step == total_steps):
                 elapsed = time.perf_counter() - window_start
                 record = {"step": step, "epoch": epoch, **{k: float(v.detach()) for k, v in terms.items()},

@@ -1889,7 +1889,7 @@ def render_dataset(out_dir, preset="tiny", seed=0, num_scenes=None, sequences=No
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=total, unit="frame", desc=f"synth {preset}")
+        bar = tqdm(total=total, unit="frame", desc=f"synth {preset}", mininterval=0.5)
     described = []
     try:
         for index, kind in enumerate(settings["scenes"]):
