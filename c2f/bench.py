@@ -23,7 +23,6 @@ processes hold the cores (each parallel region waits for its slowest thread); no
 from __future__ import annotations
 
 import json
-import math
 import os
 import platform
 import statistics

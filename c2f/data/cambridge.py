@@ -34,12 +34,11 @@ Differences from the authors' labels, and why:
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
-from c2f.data.labels import Labels, scene_folders, write_labels
+from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders, write_labels
 from c2f.errors import C2FError
 
 SPLIT_FILES = {"train": "dataset_train.txt", "test": "dataset_test.txt"}
@@ -55,13 +54,8 @@ def read_split_file(path: Path, scene: str, split: str, check_images: bool = Tru
     The second header line must mention ``ImageFile`` (a file without the three header lines
     would otherwise silently lose its first rows). Blank lines after the header are skipped.
     """
-    if not path.is_file():
-        raise C2FError(f"{path}: file not found (each Cambridge scene needs "
-                       f"{SPLIT_FILES['train']} and {SPLIT_FILES['test']})")
-    try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as error:
-        raise C2FError(f"{path}: cannot read ({error})") from None
+    lines = read_text_lines(path, "file", f"each Cambridge scene needs {SPLIT_FILES['train']} and "
+                                          f"{SPLIT_FILES['test']}")
     if len(lines) < 2 or "imagefile" not in lines[1].lower():
         raise C2FError(f"{path}, line 2: expected the header 'ImageFile, Camera Position "
                        f"[X Y Z W P Q R]' (the file must start with {HEADER_LINES} header lines)")
@@ -77,15 +71,8 @@ def read_split_file(path: Path, scene: str, split: str, check_images: bool = Tru
         if "/" not in image.strip("/") or image.startswith("/"):
             raise C2FError(f"{path}, line {line_number}, field 'ImageFile': '{fields[0]}' is not "
                            f"a relative path of the form <sequence folder>/<image>")
-        values = []
-        for name, text in zip(FIELDS[1:], fields[1:]):
-            try:
-                value = float(text)
-            except ValueError:
-                raise C2FError(f"{path}, line {line_number}, field '{name}': '{text}' is not a number") from None
-            if not math.isfinite(value):
-                raise C2FError(f"{path}, line {line_number}, field '{name}': '{text}' is not finite")
-            values.append(value)
+        values = [parse_finite(text, f"{path}, line {line_number}, field '{name}'")
+                  for name, text in zip(FIELDS[1:], fields[1:])]
         quaternion = np.array(values[3:])
         norm = float(np.linalg.norm(quaternion))
         if norm < MIN_QUATERNION_NORM:

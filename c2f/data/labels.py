@@ -234,3 +234,27 @@ def scene_folders(root, marker: str, scenes=None, dataset: str = "data set", exa
         raise C2FError(f"{root}: requested scene folder(s) not found: {', '.join(missing)}")
     return names
 
+
+def read_text_lines(path, what: str = "file", needed: str = "") -> list[str]:
+    """The lines of a text file of a raw data set; a missing or unreadable file is a
+    :class:`C2FError` naming it (``what`` it is, and ``needed``: why it must be there)."""
+    path = Path(path)
+    if not path.is_file():
+        raise C2FError(f"{path}: {what} not found" + (f" ({needed})" if needed else ""))
+    try:
+        return path.read_text(encoding="utf-8-sig").splitlines()
+    except (OSError, UnicodeDecodeError) as error:
+        raise C2FError(f"{path}: cannot read {what} ({error})") from None
+
+
+def parse_finite(text: str, where: str) -> float:
+    """``text`` as a finite float; otherwise a :class:`C2FError` that starts with ``where``
+    (file, line and field) and quotes the text."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise C2FError(f"{where}: '{text}' is not a number") from None
+    if not math.isfinite(value):
+        raise C2FError(f"{where}: '{text}' is not finite")
+    return value
+

@@ -30,13 +30,12 @@ Sequences listed in neither split file are ignored; a sequence in both is an err
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 
 import numpy as np
 
-from c2f.data.labels import Labels, scene_folders, write_labels
+from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders, write_labels
 from c2f.errors import C2FError
 from c2f.geometry import matrix_to_quaternion
 
@@ -64,13 +63,7 @@ def read_split_file(path: Path) -> dict[int, int]:
     Blank lines are skipped; anything else must read ``sequence<N>`` (case and surrounding
     spaces do not matter). Listing a sequence twice is an error, as it is probably a typo.
     """
-    if not path.is_file():
-        raise C2FError(f"{path}: split file not found (each 7-Scenes scene needs "
-                       f"{TRAIN_SPLIT_FILE} and {TEST_SPLIT_FILE})")
-    try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as error:
-        raise C2FError(f"{path}: cannot read split file ({error})") from None
+    lines = read_text_lines(path, "split file", f"each 7-Scenes scene needs {TRAIN_SPLIT_FILE} and {TEST_SPLIT_FILE}")
     numbers: dict[int, int] = {}
     for line_number, line in enumerate(lines, start=1):
         text = line.strip()
@@ -90,10 +83,7 @@ def read_split_file(path: Path) -> dict[int, int]:
 
 def read_pose_file(path: Path) -> np.ndarray:
     """The 4×4 matrix of a ``frame-XXXXXX.pose.txt``: four non-blank lines of four numbers."""
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as error:
-        raise C2FError(f"{path}: cannot read pose file ({error})") from None
+    lines = read_text_lines(path, "pose file")
     rows = []
     for line_number, line in enumerate(lines, start=1):
         fields = line.split()
@@ -105,16 +95,8 @@ def read_pose_file(path: Path) -> np.ndarray:
         if len(fields) != 4:
             raise C2FError(f"{path}, line {line_number}: {len(fields)} values, expected 4 "
                            f"(a pose file holds one 4×4 matrix)")
-        values = []
-        for column, field in enumerate(fields, start=1):
-            try:
-                value = float(field)
-            except ValueError:
-                raise C2FError(f"{path}, line {line_number}, value {column}: '{field}' is not a number") from None
-            if not math.isfinite(value):
-                raise C2FError(f"{path}, line {line_number}, value {column}: '{field}' is not finite")
-            values.append(value)
-        rows.append(values)
+        rows.append([parse_finite(field, f"{path}, line {line_number}, value {column}")
+                     for column, field in enumerate(fields, start=1)])
     if len(rows) != 4:
         raise C2FError(f"{path}: {len(rows)} lines of numbers, expected 4 (a 4×4 matrix)")
     return np.array(rows, dtype=np.float64)
