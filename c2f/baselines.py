@@ -118,7 +118,11 @@ def train_apr(model: PoseNetAPR, dataset, steps: int, batch_size: int, lr: float
         sampler.set_epoch(epoch)
         for batch in loader:
             outputs = model(batch["image"])
-            loss = criterion(outputs, batch["pose"], torch.zeros_like(batch["scene"]))["total"]
+            pose = batch["pose"].clone()
+            # targets on the mean quaternion's hemisphere, as c2f's on their centroid's
+            away_from_mean = (pose[:, 3:] @ model.mean_pose[3:]) < 0
+            pose[away_from_mean, 3:] = -pose[away_from_mean, 3:]
+            loss = criterion(outputs, pose, torch.zeros_like(batch["scene"]))["total"]
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

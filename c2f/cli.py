@@ -41,9 +41,11 @@ def _prepare(args) -> None:
 
 def _cluster(args) -> None:
     from c2f.clustering import fit_centroids, quantisation_error
-    from c2f.data.labels import read_labels
+    from c2f.data.labels import describe_dropped, read_labels
 
-    labels = read_labels(args.labels)
+    labels = read_labels(args.labels, outliers="drop" if args.drop_outliers else "error")
+    if labels.dropped_outliers:
+        print(describe_dropped(labels))
     centroids = fit_centroids(labels, args.kx, args.kq)
     centroids.save(args.out)
     print(f"{len(centroids.scene_names)} scene(s), Kx={args.kx}, Kq={args.kq}: centroids written to {args.out}")
@@ -93,6 +95,8 @@ def _train(args) -> None:
     config = apply_overrides(load_preset(args.preset), args.set)
     if args.no_progress:
         config.progress = False
+    if args.drop_outliers:
+        config.drop_outliers = True
     checkpoint = train(config, args.data, args.labels, args.out, val_labels_path=args.val, resume=args.resume)
     print(f"checkpoint: {checkpoint}; metrics: {args.out / 'metrics.jsonl'}")
 
@@ -113,14 +117,54 @@ def _add_inference_options(parser) -> None:
                         help="as --fast, with the Transformers in bf16 (for CPUs with AMX/AVX512-BF16 and GPUs)")
 
 
+def _add_outlier_option(parser) -> None:
+    parser.add_argument("--drop-outliers", action="store_true",
+                        help="drop rows whose position lies far outside their scene (default: such rows are an error)")
+
+
 def _evaluate(args) -> None:
+    from c2f.data.labels import describe_dropped, read_labels
     from c2f.evaluate import evaluate_checkpoint, format_report
 
-    report = evaluate_checkpoint(args.checkpoint, args.data, args.labels, args.out, batch_size=args.batch_size,
-                                 split=args.split, progress=not args.no_progress, dtype=_inference_dtype(args))
+    labels = args.labels
+    if args.drop_outliers:
+        labels = read_labels(args.labels, outliers="drop")
+        if labels.dropped_outliers:
+            print(describe_dropped(labels))
+    report = evaluate_checkpoint(args.checkpoint, args.data, labels, args.out, batch_size=args.batch_size,
+                                 split=args.split, progress=not args.no_progress, dtype=_inference_dtype(args),
+                                 protocol=args.protocol)
     print(format_report(report))
     if args.out:
         print(f"report: {args.out}; per-image predictions: {args.out.with_suffix('.predictions.csv')}")
+
+
+def _inspect(args) -> None:
+    from c2f.data.labels import describe_outliers, find_pose_outliers, format_scene_summary, read_labels
+
+    errors = []
+    for path in args.labels:
+        try:
+            labels = read_labels(path, outliers="keep")
+        except C2FError as error:
+            print(f"{path}: cannot be read (see the error below)\n")
+            errors.append(str(error))
+            continue
+        print(format_scene_summary(labels))
+        outliers = find_pose_outliers(labels)
+        if outliers:
+            print(f"{len(outliers)} pose outlier(s):")
+            for o in outliers:
+                print(f"  line {o.line}  {o.scene}  {o.img_path}  {o.distance:.4g} m from the scene's median "
+                      f"position (threshold {o.threshold:.1f} m)")
+            errors.append(describe_outliers(labels.source, outliers))
+        else:
+            print("no pose outliers")
+        print()
+    if len(errors) == 1:
+        raise C2FError(errors[0])
+    if errors:
+        raise C2FError(f"{len(errors)} of {len(args.labels)} labels files are bad: " + " | ".join(errors))
 
 
 def _predict(args) -> None:
@@ -211,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     cluster.add_argument("--kx", type=int, required=True, help="position clusters per scene")
     cluster.add_argument("--kq", type=int, required=True, help="orientation clusters per scene")
     cluster.add_argument("--out", required=True, type=Path, help="centroids file, .json or .npz")
+    _add_outlier_option(cluster)
     cluster.set_defaults(run=_cluster)
 
     convert = commands.add_parser("convert-official", help="the authors' checkpoint -> a c2f checkpoint",
@@ -236,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override a setting, e.g. --set epochs=5 --set model.d_model=128 (repeatable)")
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_outlier_option(train)
     train.set_defaults(run=_train)
 
     evaluate = commands.add_parser("evaluate", help="per-scene median errors of a checkpoint",
@@ -248,8 +294,19 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", type=Path, help="REPORT.json to write (per-image predictions go beside it)")
     evaluate.add_argument("--batch-size", type=int, default=32, help="images per forward pass (default 32)")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    evaluate.add_argument("--protocol", choices=("ours", "authors"), default="ours",
+                          help="ours (default): the image alone; authors: as the authors' test code, the true scene's "
+                               "centroids and the true pose's cluster (how the paper's c2f numbers were measured)")
     _add_inference_options(evaluate)
+    _add_outlier_option(evaluate)
     evaluate.set_defaults(run=_evaluate)
+
+    inspect = commands.add_parser("inspect", help="per-scene summary of labels files, and their checks",
+                                  description="Print rows per split, position extent, raw quaternion norms and "
+                                              "w < 0 counts per scene, then the checks of reading (pose outliers "
+                                              "included). A bad file exits with code 2.")
+    inspect.add_argument("labels", nargs="+", type=Path, help="labels CSV file(s)")
+    inspect.set_defaults(run=_inspect)
 
     predict = commands.add_parser("predict", help="scene and pose of image files",
                                   description="Print one JSON line per image: image, scene, t [x, y, z], q [w, x, y, z].")

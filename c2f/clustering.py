@@ -14,6 +14,10 @@ Differences from the authors' code, and why:
   length, because the mean of unit quaternions is shorter than one.
 * Orientation cluster membership uses ``|⟨q, c⟩|`` (largest absolute dot product, i.e. the
   smallest rotation angle to the centroid), so it does not depend on the sign of ``q``.
+* The training target of a quaternion is put on its centroid's hemisphere
+  (:func:`orientation_targets`). The authors compare the label with its own sign, so a label
+  whose sign disagrees with its centroid asks the head for a residual of length ≈ 2 instead of
+  ≈ 0.2 (on their own labels: 46 redkitchen and 45 St Mary's training rows).
 * Centroids are fitted on training rows only and saved as plain arrays (``.npz`` or ``.json``),
   never as pickles; the authors refit k-means on *test* labels when no file is given.
 
@@ -31,7 +35,14 @@ import numpy as np
 
 from c2f.data.labels import Labels
 from c2f.errors import C2FError
-from c2f.geometry import align_hemisphere, normalize_quaternion
+from c2f.geometry import (
+    align_hemisphere,
+    align_to,
+    canonical_quaternion,
+    normalize_quaternion,
+    orientation_error_deg,
+    position_error,
+)
 
 RANDOM_STATE = 170
 N_INIT = 10
@@ -173,13 +184,31 @@ def assign_clusters(labels: Labels, centroids: Centroids) -> tuple[np.ndarray, n
     return position_ids.astype(np.int64), orientation_ids.astype(np.int64)
 
 
+def orientation_targets(labels: Labels, centroids: Centroids | None = None,
+                        orientation_ids: np.ndarray | None = None) -> np.ndarray:
+    """The quaternion of each row as training compares it with the prediction (N×4, unit).
+
+    The orientation head predicts ``c_q + Δq`` and the loss measures ``||q − (c_q + Δq)||``,
+    which is 2 apart for ``q`` and ``-q`` although they are one rotation. So every target is put
+    on the hemisphere of its assigned centroid (``⟨q, c_q⟩ >= 0``): the residual to learn is then
+    the short one, whatever sign the label file used. Without orientation clusters (``Kq = 0``,
+    the plain MS-Transformer) the target is :func:`c2f.geometry.canonical_quaternion` (``w >= 0``).
+    Negating any label quaternion changes nothing here. ``orientation_ids`` default to
+    :func:`assign_clusters`'s.
+    """
+    if centroids is None or not centroids.orientation_clusters:
+        return canonical_quaternion(labels.orientation)
+    if orientation_ids is None:
+        orientation_ids = assign_clusters(labels, centroids)[1]
+    scene_ids = labels.scene_ids(centroids.scene_names)
+    return align_to(labels.orientation, centroids.orientation[scene_ids, orientation_ids])
+
+
 def quantisation_error(labels: Labels, centroids: Centroids) -> tuple[np.ndarray, np.ndarray]:
     """Distance (m) and angle (°) of each row to its nearest centroid: what the residual heads must learn.
 
     Needs ``Kx, Kq >= 1`` (with no clusters there is no centroid to be near).
     """
-    from c2f.geometry import orientation_error_deg, position_error
-
     if not (centroids.position_clusters and centroids.orientation_clusters):
         raise ValueError("quantisation_error needs at least one position and one orientation cluster")
     position_ids, orientation_ids = assign_clusters(labels, centroids)

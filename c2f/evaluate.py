@@ -1,9 +1,15 @@
-"""Evaluation and prediction: the paper's metrics, with the model seeing nothing but the image.
+"""Evaluation and prediction: the paper's metrics, under one of two protocols.
 
-Unlike the authors' test script, which takes the centroids of the scene named on the command
-line (and refits k-means on the *test* labels when no centroid file is given), the model here
-picks the scene itself and uses that scene's centroids stored in the checkpoint. A wrongly
-classified scene therefore costs what it would cost in deployment.
+``ours`` (the default): the model sees nothing but the image. It picks the scene itself, and
+that scene's cluster and centroids stored in the checkpoint, so a wrongly classified scene or
+cluster costs what it would cost in deployment.
+
+``authors``: what the authors' released test code really does, and so how the paper's c2f
+numbers were measured. Their loop means to drop the ground-truth cluster ids but clears keys the
+model never reads; the model then takes the embeddings of the *predicted* scene, but the
+centroids of the *true* scene (named on their command line) and the cluster of the *true* test
+pose (its nearest centroid). Cluster classification is bypassed: an oracle. With K = 0 the two
+protocols are the same.
 
 Metrics per scene, as the paper's tables: median position error (m) and median orientation error
 (°, ``2·acos(|⟨q̂, q⟩|)``, never NaN); plus means, scene classification accuracy and the share of
@@ -21,6 +27,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from c2f.clustering import Centroids
+from c2f.data.dataset import PoseDataset
+from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError
 from c2f.geometry import orientation_error_deg, position_error
 
@@ -72,9 +81,27 @@ def pose_metrics(predicted_pose, true_pose, predicted_scene, true_scene, scene_n
             "position_error_m": position.tolist(), "orientation_error_deg": orientation.tolist()}
 
 
+PROTOCOLS = ("ours", "authors")
+
+
+def check_protocol(protocol: str) -> str:
+    if protocol not in PROTOCOLS:
+        raise C2FError(f"unknown evaluation protocol '{protocol}': choose one of {', '.join(PROTOCOLS)}")
+    return protocol
+
+
 @torch.inference_mode()
-def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False) -> dict:
-    """Run the model (eval mode, no ground truth given) over a :class:`PoseDataset`."""
+def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False, protocol: str = "ours") -> dict:
+    """Run the model (eval mode) over a :class:`PoseDataset` under ``protocol`` (module docstring).
+
+    ``ours`` gives the model the image alone; ``authors`` also gives it the true scene's
+    centroids and the true pose's cluster ids, which the dataset must then carry (build it with
+    the model's centroids).
+    """
+    check_protocol(protocol)
+    if protocol == "authors" and getattr(dataset, "position_clusters", None) is None:
+        raise C2FError("the authors' protocol needs each test pose's cluster: build the PoseDataset with the "
+                       "model's centroids")
     model.eval()
     device = next(model.parameters()).device
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
@@ -82,56 +109,77 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
         from tqdm.auto import tqdm
 
         loader = tqdm(loader, desc="evaluate", unit="batch", dynamic_ncols=True, mininterval=0.5)
-    poses, scenes, true_poses, true_scenes, rows = [], [], [], [], []
+    poses, scenes, true_poses, true_scenes, rows, position_ids, orientation_ids = [], [], [], [], [], [], []
     seconds = 0.0
     for batch in loader:
         images = batch["image"].to(device)
+        oracle = {}
+        if protocol == "authors":
+            oracle = {"centroid_scene": batch["scene"], "position_cluster": batch["position_cluster"],
+                      "orientation_cluster": batch["orientation_cluster"]}
         start = time.perf_counter()
-        outputs = model(images)
+        outputs = model(images, **oracle)
         seconds += time.perf_counter() - start
         pose = outputs["pose"].float().cpu()
         pose[:, 3:] = torch.nn.functional.normalize(pose[:, 3:], dim=1)
         poses.append(pose)
         scenes.append(outputs["scene"].cpu())
+        position_ids.append(outputs.get("position_cluster", torch.full_like(batch["scene"], -1)).cpu())
+        orientation_ids.append(outputs.get("orientation_cluster", torch.full_like(batch["scene"], -1)).cpu())
         true_poses.append(batch["pose"])
         true_scenes.append(batch["scene"])
         rows.append(batch["index"])
     count = sum(len(p) for p in poses)
     return {"pose": torch.cat(poses).numpy(), "scene": torch.cat(scenes).numpy(),
             "true_pose": torch.cat(true_poses).numpy(), "true_scene": torch.cat(true_scenes).numpy(),
+            "position_cluster": torch.cat(position_ids).numpy(), "orientation_cluster": torch.cat(orientation_ids).numpy(),
             "row": torch.cat(rows).numpy(), "ms_per_image": 1000.0 * seconds / max(count, 1),
-            "batch_size": batch_size}
+            "batch_size": batch_size, "protocol": protocol}
+
+
+def model_centroids(model, scene_names) -> Centroids:
+    """The centroids stored in a c2f model's buffers."""
+    return Centroids(scene_names, model.position_centroids.detach().cpu().numpy(),
+                     model.orientation_centroids.detach().cpu().numpy())
 
 
 def evaluate_model(model, data_root, labels, scene_names, resize: int = 256, crop: int = 224,
-                   batch_size: int = 32, progress: bool = True, split: str | None = None) -> dict:
-    """Metrics of ``model`` on the rows of a labels file (or table)."""
-    from c2f.data.dataset import PoseDataset
-    from c2f.data.labels import Labels, read_labels
-
+                   batch_size: int = 32, progress: bool = True, split: str | None = None,
+                   protocol: str = "ours") -> dict:
+    """Metrics of ``model`` on the rows of a labels file (or table), under ``protocol``."""
+    check_protocol(protocol)
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     if split is not None:
         table = table.select(split=split)
-    dataset = PoseDataset(table, data_root, train=False, scene_names=scene_names, resize=resize, crop=crop)
-    predictions = predict_dataset(model, dataset, batch_size=batch_size, progress=progress)
+    centroids = model_centroids(model, scene_names) if protocol == "authors" else None
+    dataset = PoseDataset(table, data_root, train=False, scene_names=scene_names, centroids=centroids,
+                          resize=resize, crop=crop)
+    predictions = predict_dataset(model, dataset, batch_size=batch_size, progress=progress, protocol=protocol)
     report = pose_metrics(predictions["pose"], predictions["true_pose"], predictions["scene"],
                           predictions["true_scene"], scene_names)
     report["ms_per_image"] = predictions["ms_per_image"]
     report["batch_size"] = batch_size
+    report["protocol"] = protocol
     report["predictions"] = predictions
     report["labels"] = table
     return report
 
 
-def evaluate_checkpoint(checkpoint_path, data_root, labels_path, out_path=None, batch_size: int = 32,
-                        split: str | None = None, progress: bool = True, dtype=None) -> dict:
+def evaluate_checkpoint(checkpoint_path, data_root, labels, out_path=None, batch_size: int = 32,
+                        split: str | None = None, progress: bool = True, dtype=None, protocol: str = "ours") -> dict:
     """Evaluate a c2f checkpoint; write ``REPORT.json`` and ``REPORT.predictions.csv`` beside it.
 
+    ``labels``: a labels file or a :class:`~c2f.data.labels.Labels` table. When the run was
+    trained on some ``scenes`` only (the ``cambridge`` preset's four), rows of other scenes are
+    left out, and the report counts them under ``left_out``.
     ``dtype``: None evaluates the model as loaded; torch.float32 or torch.bfloat16 evaluate
     ``c2f.inference.prepare_for_inference(model, dtype)`` (the report records which).
+    ``protocol``: "ours" (the image alone) or "authors" (true scene's centroids and true
+    cluster, as the paper's c2f numbers were measured); the report records it.
     """
     from c2f.model import load_checkpoint_model
 
+    check_protocol(protocol)
     model, checkpoint = load_checkpoint_model(checkpoint_path)
     if dtype is not None:
         from c2f.inference import prepare_for_inference
@@ -139,12 +187,20 @@ def evaluate_checkpoint(checkpoint_path, data_root, labels_path, out_path=None, 
         model = prepare_for_inference(model, dtype)
     config = checkpoint["config"]
     scene_names = list(checkpoint["scene_names"])
-    report = evaluate_model(model, data_root, labels_path, scene_names, resize=config.get("resize", 256),
-                            crop=config.get("crop", 224), batch_size=batch_size, progress=progress, split=split)
+    table = labels if isinstance(labels, Labels) else read_labels(labels)
+    left_out = {}
+    if config.get("scenes"):
+        trained = set(config["scenes"])
+        left_out = {name: table.scene.count(name) for name in table.scene_names if name not in trained}
+        table = table.subset([scene in trained for scene in table.scene])
+    report = evaluate_model(model, data_root, table, scene_names, resize=config.get("resize", 256),
+                            crop=config.get("crop", 224), batch_size=batch_size, progress=progress, split=split,
+                            protocol=protocol)
     predictions, table = report.pop("predictions"), report.pop("labels")
     report.pop("position_error_m")
     report.pop("orientation_error_deg")
-    report.update({"checkpoint": str(checkpoint_path), "labels": str(labels_path), "scene_names": scene_names,
+    report.update({"checkpoint": str(checkpoint_path), "labels": table.source, "scene_names": scene_names,
+                   "left_out": left_out,
                    "inference_dtype": None if dtype is None else str(dtype).replace("torch.", "")})
     if out_path is not None:
         out_path = Path(out_path)
@@ -184,7 +240,10 @@ def format_report(report: dict) -> str:
                         for m, d in RECALL_THRESHOLDS)
     lines.append(f"recall (all images) {recalls}")
     lines.append(f"scene accuracy {report['scene_accuracy']:.3f}; inference {report['ms_per_image']:.1f} ms/image "
-                 f"(batch {report['batch_size']})")
+                 f"(batch {report['batch_size']}); protocol '{report.get('protocol', 'ours')}'")
+    if report.get("left_out"):
+        counts = ", ".join(f"{name} {count}" for name, count in report["left_out"].items())
+        lines.append(f"left out (scenes the model was not trained on): {counts} row(s)")
     return "\n".join(lines)
 
 

@@ -37,9 +37,30 @@ def normalize_quaternion(q) -> np.ndarray:
 
 
 def canonical_quaternion(q) -> np.ndarray:
-    """Unit quaternions with ``w >= 0`` (the sign convention of the authors' 7-Scenes labels)."""
+    """Unit quaternions with ``w >= 0`` (the sign convention of the authors' 7-Scenes labels).
+
+    A rotation by exactly 180° has ``w = 0``; then the first non-zero of ``x, y, z`` is made
+    positive, so that ``q`` and ``-q`` always give the same output.
+    """
     q = normalize_quaternion(q)
-    return np.where(q[..., :1] < 0, -q, q)
+    nonzero = q != 0
+    first = np.argmax(nonzero, axis=-1)[..., None]  # every unit quaternion has a non-zero part
+    leading = np.take_along_axis(q, first, axis=-1)
+    return np.where(leading < 0, -q, q) + 0.0  # + 0.0 turns -0.0 into 0.0: bit-identical outputs
+
+
+def align_to(q, reference) -> np.ndarray:
+    """``q`` (unit, …×4) flipped onto the hemisphere of ``reference``: ``⟨q, reference⟩ >= 0``.
+
+    ``q`` and ``-q`` are one rotation, but a loss that compares quaternions component-wise
+    (``||q - q̂||``) sees them 2 apart. Aligning every target with the quaternion the prediction
+    starts from (its centroid) makes the target the same whatever sign the label had. A target
+    exactly 90° in 4-D from its reference (dot product 0) falls back to
+    :func:`canonical_quaternion`, so the result never depends on the input's sign.
+    """
+    q = normalize_quaternion(q)
+    dot = np.sum(q * np.asarray(reference, dtype=np.float64), axis=-1, keepdims=True)
+    return np.where(dot < 0, -q, np.where(dot > 0, q, canonical_quaternion(q))) + 0.0
 
 
 def quaternion_conjugate(q) -> np.ndarray:

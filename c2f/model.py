@@ -191,7 +191,9 @@ class C2FMSTransformer(nn.Module):
 
     In training mode the ground-truth ``scene`` is required, and so are the cluster ids of every
     branch with clusters; in eval mode given ids are used (e.g. for a validation loss), missing
-    ones are the arg-max.
+    ones are the arg-max. ``centroid_scene`` (B,) takes the centroids from another scene than
+    the one whose embeddings are used: the authors' test protocol (``c2f.evaluate``, protocol
+    "authors") takes the embeddings of the predicted scene but the true scene's centroids.
     """
 
     # Set by ``c2f.inference.prepare_for_inference``: the dtypes the Transformers and the
@@ -314,16 +316,19 @@ class C2FMSTransformer(nn.Module):
         given = (("scene", scene), ("position_cluster", position_cluster), ("orientation_cluster", orientation_cluster))
         return tuple(None if value is None else _as_index(value, batch, name, device) for name, value in given)
 
-    def forward(self, images, scene=None, position_cluster=None, orientation_cluster=None, return_attention=False):
+    def forward(self, images, scene=None, position_cluster=None, orientation_cluster=None, return_attention=False,
+                centroid_scene=None):
         self._check_ground_truth(images.shape[0], images.device, scene, position_cluster, orientation_cluster)
         if self.channels_last:
             images = images.contiguous(memory_format=torch.channels_last)
         with self._reduced_precision(images.device, self.backbone_compute_dtype):
             endpoints = self.backbone(images)
-        return self.forward_endpoints(endpoints, scene, position_cluster, orientation_cluster, return_attention)
+        return self.forward_endpoints(endpoints, scene, position_cluster, orientation_cluster, return_attention,
+                                      centroid_scene)
 
     def forward_endpoints(
-        self, endpoints, scene=None, position_cluster=None, orientation_cluster=None, return_attention=False
+        self, endpoints, scene=None, position_cluster=None, orientation_cluster=None, return_attention=False,
+        centroid_scene=None,
     ):
         """Everything after the backbone: ``endpoints`` is the dict ``self.backbone`` returns.
 
@@ -337,6 +342,8 @@ class C2FMSTransformer(nn.Module):
         scene, position_cluster, orientation_cluster = self._check_ground_truth(
             batch, device, scene, position_cluster, orientation_cluster
         )
+        if centroid_scene is not None:
+            centroid_scene = _as_index(centroid_scene, batch, "centroid_scene", device)
 
         with self._reduced_precision(device, self.compute_dtype):
             position_embeddings, position_weights = self._encode_branch(
@@ -353,10 +360,11 @@ class C2FMSTransformer(nn.Module):
             position_embeddings = position_embeddings.to(head_dtype)
             orientation_embeddings = orientation_embeddings.to(head_dtype)
         return self._select_and_regress(position_embeddings, orientation_embeddings, position_weights,
-                                        orientation_weights, attention, scene, position_cluster, orientation_cluster)
+                                        orientation_weights, attention, scene, position_cluster, orientation_cluster,
+                                        centroid_scene)
 
     def _select_and_regress(self, position_embeddings, orientation_embeddings, position_weights, orientation_weights,
-                            attention, scene, position_cluster, orientation_cluster):
+                            attention, scene, position_cluster, orientation_cluster, centroid_scene=None):
         """Per-scene embeddings -> scene, clusters and pose (the outputs dict of ``forward``)."""
         batch, device = position_embeddings.shape[0], position_embeddings.device
         scene_scores = self.scene_classifier(torch.cat([position_embeddings, orientation_embeddings], dim=2))
@@ -366,14 +374,15 @@ class C2FMSTransformer(nn.Module):
         rows = torch.arange(batch, device=device)
         position_embedding = position_embeddings[rows, scene]
         orientation_embedding = orientation_embeddings[rows, scene]
+        centroid_scene = scene if centroid_scene is None else centroid_scene
 
         position, position_log_probs, position_cluster, position_residual = self._coarse_to_fine(
             position_embedding, self.position_cluster_classifier, self.position_head,
-            self.position_centroids, scene, position_cluster,
+            self.position_centroids, centroid_scene, position_cluster,
         )
         orientation, orientation_log_probs, orientation_cluster, orientation_residual = self._coarse_to_fine(
             orientation_embedding, self.orientation_cluster_classifier, self.orientation_head,
-            self.orientation_centroids, scene, orientation_cluster,
+            self.orientation_centroids, centroid_scene, orientation_cluster,
         )
         outputs = {
             "pose": torch.cat([position, orientation], dim=1),

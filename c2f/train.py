@@ -52,9 +52,13 @@ class TrainConfig:
     model: dict = field(default_factory=dict)
     description: str = ""
     synthetic: str = ""  # name of the synthetic preset this recipe is meant for, if any
+    reproduces: str = ""  # the paper's table row this recipe reproduces (when it starts from init_from)
     # data and augmentation
+    scenes: list = field(default_factory=list)  # train (and evaluate) only these scenes; empty: every scene
+    drop_outliers: bool = False  # drop label rows far outside their scene (c2f.data.labels) instead of failing
     resize: int = 256
     crop: int = 224
+    augment: bool = True  # False: train on the test transform (resize, centre crop, no jitter)
     color_jitter: list = field(default_factory=lambda: [0.5, 0.5, 0.5, 0.2])
     equalize_scenes: bool = False
     num_workers: int = 0
@@ -319,6 +323,7 @@ def _seed_everything(seed: int, deterministic: bool) -> None:
 
 
 def _freeze(model: nn.Module, patterns: list[str]) -> list[str]:
+    """``requires_grad = False`` on the parameters matching ``patterns`` (fnmatch); their names."""
     frozen = []
     for name, parameter in model.named_parameters():
         if any(fnmatch.fnmatch(name, pattern) for pattern in patterns):
@@ -330,9 +335,25 @@ def _freeze(model: nn.Module, patterns: list[str]) -> list[str]:
     return frozen
 
 
-def _initialise_from(model: nn.Module, path: str) -> list[str]:
-    """Copy every tensor of an MS-Transformer / c2f checkpoint whose name and shape fit; report the rest."""
-    from c2f.official import load_official
+def frozen_modules_to_eval(model: nn.Module) -> list[str]:
+    """Put every module whose parameters are all frozen into eval mode; their names.
+
+    As the authors' freeze option: a frozen part keeps its BatchNorm statistics and runs without
+    dropout. Call it after every ``model.train()``.
+    """
+    names = []
+    for name, module in model.named_modules():
+        parameters = list(module.parameters())
+        if parameters and not any(p.requires_grad for p in parameters) and module.training:
+            module.eval()  # recursive: its children follow
+            names.append(name)
+    return names
+
+
+def read_init_checkpoint(path: str) -> tuple[dict, int]:
+    """``(state dict in our names, attention heads it was trained with)`` of an ``init_from``
+    file: one of our checkpoints, or the authors' MS-Transformer / c2f weights (8 heads)."""
+    from c2f.official import OFFICIAL_HEADS, load_official
 
     checkpoint_path = Path(path)
     if not checkpoint_path.is_file():
@@ -341,17 +362,36 @@ def _initialise_from(model: nn.Module, path: str) -> list[str]:
         raw = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
     except Exception as error:
         raise C2FError(f"{checkpoint_path}: not a readable checkpoint ({type(error).__name__})") from None
-    if isinstance(raw, dict) and "model" in raw and "config" in raw:
-        state = raw["model"]
-    else:  # the authors' layout
-        state = load_official(raw).state_dict()
+    if isinstance(raw, dict) and "model" in raw and ("model_config" in raw or "config" in raw):
+        model_config = raw.get("model_config", raw.get("config"))
+        return raw["model"], int(model_config.get("heads", 4))
+    return load_official(raw).state_dict(), OFFICIAL_HEADS  # the authors' layout
+
+
+def _initialise_from(model: nn.Module, state: dict, source: str) -> list[str]:
+    """Copy every tensor of ``state`` whose name and shape fit (never centroids); the names left fresh."""
     own = model.state_dict()
     fitting = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)
                and "centroids" not in k}
     if not fitting:
-        raise C2FError(f"{checkpoint_path}: no tensor of this checkpoint fits the model")
+        raise C2FError(f"{source}: no tensor of this checkpoint fits the model")
     model.load_state_dict(fitting, strict=False)
     return sorted(set(own) - set(fitting))
+
+
+def _starting_point_note(config: TrainConfig, preset_heads: int | None, init_heads: int | None) -> list[str]:
+    """What a run starts from, when it matters: the lines to log before training."""
+    lines = []
+    if init_heads is not None and preset_heads != init_heads:
+        lines.append(f"init_from {config.init_from} was trained with {init_heads} attention heads: the model is "
+                     f"built with {init_heads} (not {preset_heads}), so that its attention weights mean what they did")
+    if config.reproduces and not config.init_from:
+        pretrained = config.model.get("pretrained_backbone", False)
+        start = ("an ImageNet backbone without MS-Transformer: the paper's 'w/o init' row" if pretrained
+                 else "random weights (no pretrained backbone, no init_from): no row of the paper")
+        lines.append(f"warning: this recipe reproduces {config.reproduces} when started from a trained "
+                     f"MS-Transformer (--set init_from=PATH); this run starts from {start}")
+    return lines
 
 
 def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=None,
@@ -363,7 +403,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
     """
     from c2f.clustering import Centroids, fit_centroids
     from c2f.data.dataset import PoseDataset
-    from c2f.data.labels import read_labels
+    from c2f.data.labels import describe_dropped, read_labels
     from c2f.loss import C2FLoss
     from c2f.model import C2FMSTransformer, ModelConfig, model_from_checkpoint
 
@@ -386,12 +426,22 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
         raise C2FError(f"{last_path} exists: pass --resume to continue that run, or choose another --out")
 
     _seed_everything(config.seed, config.deterministic)
-    labels = read_labels(labels_path)
-    train_labels = labels.select(split="train")
-    if len(train_labels) == 0:
+    labels = read_labels(labels_path, outliers="drop" if config.drop_outliers else "error")
+    if labels.dropped_outliers and is_main:
+        log(describe_dropped(labels))
+    if not any(split == "train" for split in labels.split):
         raise C2FError(f"{labels_path}: no rows with split 'train'")
+    train_labels = labels.select(split="train", scenes=config.scenes or None)
 
     model_values = dict(config.model)
+    init_state = init_heads = preset_heads = None
+    if config.init_from and checkpoint is None:
+        init_state, init_heads = read_init_checkpoint(config.init_from)
+        preset_heads = int(model_values.get("heads", ModelConfig.heads))
+        model_values["heads"] = init_heads  # the head count is not in the weights' shapes: never guess it
+    if checkpoint is None and is_main:
+        for line in _starting_point_note(config, preset_heads, init_heads):
+            log(line)
     if checkpoint is not None:
         scene_names = list(checkpoint["scene_names"])
         centroids = Centroids(scene_names, checkpoint["position_centroids"].numpy(),
@@ -412,8 +462,8 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
         model = C2FMSTransformer(model_config)
         model.set_centroids(torch.as_tensor(centroids.position, dtype=torch.float32),
                             torch.as_tensor(centroids.orientation, dtype=torch.float32))
-    if config.init_from and checkpoint is None:
-        not_initialised = _initialise_from(model, config.init_from)
+    if init_state is not None:
+        not_initialised = _initialise_from(model, init_state, config.init_from)
         if is_main:
             log(f"initialised from {config.init_from}; {len(not_initialised)} tensor(s) keep their fresh values")
     frozen = _freeze(model, config.freeze)
@@ -427,7 +477,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
                                  eps=config.adam_eps, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=max(1, config.lr_step), gamma=config.lr_gamma)
 
-    dataset = PoseDataset(train_labels, data_root, train=True, scene_names=scene_names,
+    dataset = PoseDataset(train_labels, data_root, train=config.augment, scene_names=scene_names,
                           centroids=centroids if (model_config.position_clusters or model_config.orientation_clusters) else None,
                           resize=config.resize, crop=config.crop, color_jitter=tuple(config.color_jitter))
     sampler = EpochSampler(train_labels.scene_ids(scene_names), config.batch_size, config.seed, rank,
@@ -493,6 +543,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
                         mininterval=0.5)
 
     module.train()
+    frozen_modules_to_eval(module)
     window_start, window_images = time.perf_counter(), 0
     epoch = start_epoch
     while step < total_steps and epoch < config.epochs:
@@ -543,6 +594,7 @@ def train(config: TrainConfig, data_root, labels_path, out_dir, val_labels_path=
                 report = evaluate_model(module.model, data_root, val_labels_path, scene_names,
                                         resize=config.resize, crop=config.crop, progress=False)
                 module.train()
+                frozen_modules_to_eval(module)
                 with open(metrics_path, "a") as handle:
                     handle.write(json.dumps({"step": step, "epoch": epoch - 1, "validation": report["average"],
                                              "scene_accuracy": report["scene_accuracy"]}) + "\n")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from c2f import geometry as g
-from c2f.clustering import Centroids, assign_clusters, fit_centroids, quantisation_error
+from c2f.clustering import Centroids, assign_clusters, fit_centroids, orientation_targets, quantisation_error
 from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError
 
@@ -112,3 +112,34 @@ def test_quantisation_error_on_the_authors_labels(reference_dir):
         for scene, median in medians.items():
             got = np.median(position[scene_ids == centroids.scene_names.index(scene)])
             assert got == pytest.approx(median, abs=0.01 if median < 1 else 0.1), scene
+
+
+@pytest.mark.parametrize("name, kx, kq, opposite", [("7scenes_redkitchen_train.csv", 1, 2, 46),
+                                                     ("cambridge_StMarysChurch_train.csv", 4, 4, 45)])
+def test_orientation_targets_lie_on_their_centroids_hemisphere(reference_dir, name, kx, kq, opposite):
+    """With the authors' K per data set; their raw labels put ``opposite`` rows on the far side."""
+    labels = read_labels(reference_dir / "labels" / name)
+    centroids = fit_centroids(labels, kx, kq)
+    _, orientation_ids = assign_clusters(labels, centroids)
+    assigned = centroids.orientation[labels.scene_ids(centroids.scene_names), orientation_ids]
+    assert int((np.sum(labels.orientation * assigned, axis=1) < 0).sum()) == opposite
+    targets = orientation_targets(labels, centroids, orientation_ids)
+    assert np.all(np.sum(targets * assigned, axis=1) >= 0)
+    # the same rotations, only signs changed
+    np.testing.assert_allclose(np.abs(np.sum(targets * labels.orientation, axis=1)), 1.0, atol=1e-12)
+
+
+def test_orientation_targets_do_not_depend_on_the_label_sign():
+    rng = np.random.default_rng(4)
+    quaternions = g.random_quaternions(60, rng)
+    quaternions[:3] = [[0.0, 0.6, -0.8, 0.0], [0.0, 0.0, -1.0, 0.0], [0.5, -0.5, 0.5, -0.5]]  # w = 0 ties
+    labels = make_labels(rng.normal(size=(60, 3)), quaternions, ["a"] * 30 + ["b"] * 30)
+    negated = make_labels(labels.position, labels.orientation * np.where(np.arange(60) % 3 == 0, -1, 1)[:, None],
+                          labels.scene)
+    for k in (0, 3):
+        centroids = fit_centroids(labels, k, k)
+        np.testing.assert_array_equal(fit_centroids(negated, k, k).orientation, centroids.orientation)
+        expected = orientation_targets(labels, centroids if k else None)
+        np.testing.assert_array_equal(orientation_targets(negated, centroids if k else None), expected)
+        if k == 0:
+            assert np.all(expected[:, 0] >= 0)

@@ -1,11 +1,25 @@
-"""Evaluation metrics against poses built with known errors."""
+"""Evaluation metrics against poses built with known errors, and the two evaluation protocols."""
 
 import numpy as np
 import pytest
+import torch
 
 from c2f import geometry as g
+from c2f.clustering import fit_centroids
+from c2f.data.dataset import PoseDataset
+from c2f.data.labels import read_labels
 from c2f.errors import C2FError
-from c2f.evaluate import RECALL_THRESHOLDS, format_report, pose_metrics, recall_name
+from c2f.evaluate import (
+    PROTOCOLS,
+    RECALL_THRESHOLDS,
+    evaluate_model,
+    format_report,
+    model_centroids,
+    pose_metrics,
+    predict_dataset,
+    recall_name,
+)
+from c2f.model import C2FMSTransformer, ModelConfig
 
 
 def perturbed(true_pose, distances, angles_deg, rng):
@@ -63,3 +77,55 @@ def test_non_finite_predictions_are_reported_not_averaged():
     predicted[1, 0] = np.nan
     with pytest.raises(C2FError, match="1 of 3 predicted poses are not finite"):
         pose_metrics(predicted, true_pose, [0, 0, 0], [0, 0, 0], ["a"])
+
+
+def small_model(clusters: int, seed: int = 0):
+    torch.manual_seed(seed)
+    config = ModelConfig(num_scenes=2, position_clusters=clusters, orientation_clusters=clusters, d_model=32,
+                         heads=4, feedforward=32, head_hidden=32, backbone="efficientnet-lite0",
+                         position_encoder_layers=1, position_decoder_layers=1, orientation_encoder_layers=1,
+                         orientation_decoder_layers=1)
+    return C2FMSTransformer(config).eval()
+
+
+def test_authors_protocol_takes_the_true_scenes_centroids_and_the_true_cluster(mini_data):
+    labels = read_labels(mini_data / "test.csv")
+    scene_names = labels.scene_names
+    model = small_model(2)
+    centroids = fit_centroids(read_labels(mini_data / "train.csv"), 2, 2, scene_names)
+    # centroids far apart, so that a different scene or cluster moves the pose by metres
+    model.set_centroids(torch.as_tensor(centroids.position * 10.0, dtype=torch.float32),
+                        torch.as_tensor(centroids.orientation, dtype=torch.float32))
+    stored = model_centroids(model, scene_names)
+    dataset = PoseDataset(labels, mini_data, train=False, scene_names=scene_names, centroids=stored,
+                          resize=48, crop=48)
+    ours = predict_dataset(model, dataset, protocol="ours")
+    authors = predict_dataset(model, dataset, protocol="authors")
+    true_scene, true_position_cluster = ours["true_scene"], dataset.position_clusters[ours["row"]]
+    true_orientation_cluster = dataset.orientation_clusters[ours["row"]]
+    # the case must separate the protocols: some images in another scene or another cluster
+    assert np.any(ours["scene"] != true_scene)
+    assert np.any(ours["position_cluster"] != true_position_cluster)
+    assert np.any(ours["orientation_cluster"] != true_orientation_cluster)
+    np.testing.assert_array_equal(authors["scene"], ours["scene"])  # embeddings of the predicted scene
+    np.testing.assert_array_equal(authors["position_cluster"], true_position_cluster)
+    np.testing.assert_array_equal(authors["orientation_cluster"], true_orientation_cluster)
+    # same residual (same predicted-scene embedding), only the centroid differs
+    ours_centroid = stored.position[ours["scene"], ours["position_cluster"]]
+    true_centroid = stored.position[true_scene, true_position_cluster]
+    np.testing.assert_allclose(authors["pose"][:, :3] - ours["pose"][:, :3], true_centroid - ours_centroid,
+                               atol=1e-4)
+    report = evaluate_model(model, mini_data, labels, scene_names, resize=48, crop=48, progress=False,
+                            protocol="authors")
+    assert report["protocol"] == "authors"
+    with pytest.raises(C2FError, match="unknown evaluation protocol 'oracle'"):
+        evaluate_model(model, mini_data, labels, scene_names, protocol="oracle")
+
+
+def test_authors_protocol_equals_ours_without_clusters(mini_data):
+    labels = read_labels(mini_data / "test.csv")
+    model = small_model(0)
+    reports = {protocol: evaluate_model(model, mini_data, labels, labels.scene_names, resize=48, crop=48,
+                                        progress=False, protocol=protocol) for protocol in PROTOCOLS}
+    assert reports["ours"]["scenes"] == reports["authors"]["scenes"]
+    assert reports["ours"]["protocol"] == "ours"

@@ -124,3 +124,15 @@ def test_align_hemisphere_flips_signs_only(rng):
     assert np.linalg.norm(aligned.mean(axis=0)) > 0.9
     # independent of the input signs
     np.testing.assert_allclose(g.align_hemisphere(cluster), aligned, atol=1e-12)
+
+
+def test_canonical_and_aligned_quaternions_ignore_the_sign(rng):
+    q = np.concatenate([g.random_quaternions(20, rng), [[0.0, 0.0, -0.6, 0.8], [0.0, -1.0, 0.0, 0.0]]])
+    reference = np.concatenate([g.random_quaternions(20, rng), [[1.0, 0, 0, 0], [0.0, 0.0, 1.0, 0.0]]])
+    signs = np.where(np.arange(len(q)) % 2 == 0, -1.0, 1.0)[:, None]
+    for function in (g.canonical_quaternion, lambda x: g.align_to(x, reference)):
+        np.testing.assert_array_equal(function(q * signs), function(q))
+        np.testing.assert_allclose(np.abs(np.sum(function(q) * q, axis=1)), 1.0, atol=1e-12)
+    aligned = g.align_to(q, reference)
+    assert np.all(np.sum(aligned * reference, axis=1) >= 0)
+    np.testing.assert_array_equal(aligned[-2:], [[0.0, 0.0, 0.6, -0.8], [0.0, 1.0, 0.0, 0.0]])  # dot 0: canonical

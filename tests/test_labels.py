@@ -1,10 +1,14 @@
 """The labels table: the authors' CSV format, round trips and errors that say where."""
 
+import csv
+
 import numpy as np
 import pytest
 
 from c2f import geometry as g
-from c2f.data.labels import COLUMNS, SPLITS, Labels, check_images_exist, read_labels, write_labels
+from c2f.clustering import fit_centroids
+from c2f.data.labels import (COLUMNS, OUTLIER_MIN_ROWS, SPLITS, Labels, check_images_exist, describe_dropped,
+                             find_pose_outliers, read_labels, write_labels)
 from c2f.errors import C2FError
 
 HEADER = ",".join(COLUMNS)
@@ -169,3 +173,150 @@ def test_row_with_more_fields_than_the_header_is_an_error(tmp_path):
                     "a,train,seq-01,a/2.png,0,0,0,1,0,0,0,7\n")
     with pytest.raises(C2FError, match=r"long.csv, line 3: 12 fields, the header has 11"):
         read_labels(path)
+
+
+CORRUPT_FILE = "cambridge_GreatCourt_train.csv"
+CORRUPT_IMAGE = "GreatCourt/seq5/frame00297.png"
+
+
+def corrupt_row(path):
+    """Line number and distance to the median position of the corrupt row, computed with the csv
+    module and numpy alone (not with the code under test)."""
+    with open(path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        rows = [(reader.line_num, row) for row in reader]
+    positions = np.array([[float(row[c]) for c in ("t1", "t2", "t3")] for _, row in rows])
+    distances = np.linalg.norm(positions - np.median(positions, axis=0), axis=1)
+    (index,) = [i for i, (_, row) in enumerate(rows) if row["img_path"] == CORRUPT_IMAGE]
+    return rows[index][0], distances[index]
+
+
+def test_outlier_rule_flags_only_the_corrupt_greatcourt_row(reference_dir):
+    files = sorted((reference_dir / "labels").glob("*.csv"))
+    assert len(files) == 26
+    for path in files:
+        outliers = find_pose_outliers(read_labels(path, outliers="keep"))
+        if path.name != CORRUPT_FILE:
+            assert outliers == [], path.name
+            continue
+        line, distance = corrupt_row(path)
+        (outlier,) = outliers
+        assert (outlier.line, outlier.scene, outlier.img_path) == (line, "GreatCourt", CORRUPT_IMAGE)
+        assert outlier.distance == pytest.approx(distance, rel=1e-12)
+        assert 3.1e9 < outlier.distance < 3.5e9  # x alone is 3.1e9 m
+        assert 50 < outlier.threshold < 1000
+
+
+def test_outlier_rule_checks_every_split_of_a_scene_together(reference_dir):
+    """Train and test rows of each authors' scene in one table: still only the corrupt row."""
+    folder = reference_dir / "labels"
+    for train in sorted(folder.glob("*_train.csv")):
+        table = Labels.concatenate([read_labels(train, outliers="keep"),
+                                    read_labels(str(train).replace("_train", "_test"), outliers="keep")])
+        expected = [CORRUPT_IMAGE] if train.name == CORRUPT_FILE else []
+        assert [o.img_path for o in find_pose_outliers(table)] == expected, train.name
+
+
+def test_corrupt_row_is_an_error_naming_file_line_and_distance(reference_dir):
+    path = reference_dir / "labels" / CORRUPT_FILE
+    line, _ = corrupt_row(path)
+    with pytest.raises(C2FError) as error:
+        read_labels(path)
+    message = str(error.value)
+    assert message.startswith(f"{path}, line {line}: pose of {CORRUPT_IMAGE} is 3.4e+09 m from the median "
+                              "position of scene 'GreatCourt' (threshold ")
+    assert "= 10 × its 90th-percentile distance" in message and "--drop-outliers" in message
+    # the check runs on the whole file, before split selection
+    with pytest.raises(C2FError, match="3.4e\\+09 m"):
+        read_labels(path, split="train", scenes=["GreatCourt"])
+
+
+def test_dropping_removes_exactly_the_corrupt_row_and_records_it(reference_dir):
+    path = reference_dir / "labels" / CORRUPT_FILE
+    line, _ = corrupt_row(path)
+    kept = read_labels(path, outliers="keep")
+    dropped = read_labels(path, outliers="drop")
+    assert CORRUPT_IMAGE in kept.img_path and kept.dropped_outliers == []
+    assert len(dropped) == len(kept) - 1 and CORRUPT_IMAGE not in dropped.img_path
+    assert dropped.img_path == [p for p in kept.img_path if p != CORRUPT_IMAGE]
+    assert [o.line for o in dropped.dropped_outliers] == [line]
+    assert line not in dropped.line_numbers
+    message = describe_dropped(dropped)
+    assert "dropped 1 row(s)" in message and f"line {line} (GreatCourt, {CORRUPT_IMAGE}, 3.4e+09 m)" in message
+    # the record survives selection, so a caller further on can still report it
+    assert describe_dropped(dropped.select(split="train")) == message
+    assert read_labels(path, split="train", outliers="drop").dropped_outliers == dropped.dropped_outliers
+    # what the check is for: a one-cluster centroid stays in the scene
+    centre = np.median(dropped.position, axis=0)
+    assert np.linalg.norm(fit_centroids(dropped, 1, 1).position[0][0] - centre) < 50
+    assert np.linalg.norm(fit_centroids(kept, 1, 1).position[0][0] - centre) > 1e6
+
+
+def test_unknown_outlier_policy_is_a_value_error(tmp_path):
+    with pytest.raises(ValueError, match="'ignore'"):
+        read_labels(write_csv(tmp_path, HEADER, GOOD_ROW), outliers="ignore")
+
+
+def walk_rows(scene, count, start=0, step=0.1, split="train"):
+    """CSV rows of a camera walking along x, ``step`` metres apart."""
+    return [f"{scene},{split},seq-01,{scene}/frame-{start + i:06d}.png,{i * step},0.5,1.2,1,0,0,0"
+            for i in range(count)]
+
+
+def test_one_wrong_row_in_a_small_hand_made_table_is_caught(tmp_path):
+    rows = walk_rows("a", 20) + walk_rows("b", 20, split="test")
+    rows.insert(7, "a,val,seq-02,a/wrong.png,1200.0,0.5,1.2,1,0,0,0")  # a millimetre value read as metres
+    path = write_csv(tmp_path, HEADER, *rows)
+    (outlier,) = find_pose_outliers(read_labels(path, outliers="keep"))
+    assert (outlier.row, outlier.line, outlier.scene, outlier.img_path) == (7, 9, "a", "a/wrong.png")
+    assert outlier.distance == pytest.approx(1200 - 1.0)  # the median of x is 1.0 (21 rows)
+    with pytest.raises(C2FError, match=r"line 9: pose of a/wrong.png is 1199.0 m .* scene 'a'"):
+        read_labels(path, split="test")  # the row is in another split and scene: the file is still bad
+    assert len(read_labels(path, outliers="drop")) == 40
+
+
+def test_several_wrong_rows_are_named_with_their_count(tmp_path):
+    rows = walk_rows("a", 60)
+    for i in (3, 10, 20, 30, 40):
+        rows[i] = rows[i].replace(",0.5,1.2,", ",0.5,-900,")
+    path = write_csv(tmp_path, HEADER, *rows)
+    with pytest.raises(C2FError) as error:
+        read_labels(path)
+    message = str(error.value)
+    assert f"{path}: 5 poses far outside their scene" in message and "and 2 more" in message
+    assert "line 5:" in message and "line 22:" in message and "line 32:" not in message
+    dropped = read_labels(path, outliers="drop")
+    assert [o.line for o in dropped.dropped_outliers] == [5, 12, 22, 32, 42]
+    assert "dropped 5 row(s)" in describe_dropped(dropped) and "and 0 more" not in describe_dropped(dropped)
+
+
+def test_tables_too_small_or_without_spread_are_not_flagged(tmp_path):
+    few = [f"s{k},train,q,s{k}/{i}.png,{x},0,0,1,0,0,0" for k in range(3) for i, x in enumerate((0.0, 1e6))]
+    assert find_pose_outliers(read_labels(write_csv(tmp_path, HEADER, *few, name="few.csv"), outliers="keep")) == []
+    short = walk_rows("a", OUTLIER_MIN_ROWS - 2) + ["a,train,q,a/far.png,500,0,0,1,0,0,0"]
+    assert len(read_labels(write_csv(tmp_path, HEADER, *short, name="short.csv"))) == OUTLIER_MIN_ROWS - 1
+    same = walk_rows("a", 40, step=0.0)
+    assert find_pose_outliers(read_labels(write_csv(tmp_path, HEADER, *same, name="same.csv"))) == []
+    # p90 = 0 there: the 1 m floor keeps a sub-metre offset from being called corrupt ...
+    nudged = same + ["a,train,q,a/nudged.png,0.6,0.5,1.2,1,0,0,0"]
+    assert find_pose_outliers(read_labels(write_csv(tmp_path, HEADER, *nudged, name="nudged.csv"))) == []
+    # ... but not a row tens of metres away
+    far = same + ["a,train,q,a/far.png,30,0.5,1.2,1,0,0,0"]
+    (outlier,) = find_pose_outliers(read_labels(write_csv(tmp_path, HEADER, *far, name="far.csv"), outliers="keep"))
+    assert outlier.threshold == 1.0 and "the floor" in outlier.threshold_reason()
+
+
+def test_raw_quaternion_norms_are_kept_through_subset_and_concatenate(tmp_path):
+    path = write_csv(tmp_path, HEADER, "a,train,s,a/1.png,0,0,0,-2,0,0,0", "a,test,s,a/2.png,0,0,0,0,3,4,0")
+    labels = read_labels(path)
+    np.testing.assert_allclose(labels.quaternion_norm, [2, 5])
+    np.testing.assert_allclose(labels.select(split="test").quaternion_norm, [5])
+    np.testing.assert_allclose(Labels.concatenate([labels, random_labels(3)]).quaternion_norm, [2, 5, 1, 1, 1])
+
+
+def test_dropped_rows_of_concatenated_tables_are_all_kept(tmp_path):
+    rows = walk_rows("a", 30) + ["a,train,q,a/far.png,500,0,0,1,0,0,0"]
+    first = read_labels(write_csv(tmp_path, HEADER, *rows, name="one.csv"), outliers="drop")
+    second = read_labels(write_csv(tmp_path, HEADER, *rows, name="two.csv"), outliers="drop")
+    both = Labels.concatenate([first, second])
+    assert len(both) == 60 and [o.img_path for o in both.dropped_outliers] == ["a/far.png", "a/far.png"]

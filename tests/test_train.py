@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 import torch
 
+from c2f.data.labels import read_labels, write_labels
 from c2f.errors import C2FError
 from c2f.model import model_from_checkpoint
+from c2f.official import load_official
 from c2f.model import read_checkpoint as load_checkpoint
 from c2f.train import EpochSampler, apply_overrides, load_preset, read_metrics, train
-from conftest import REPO_ROOT, tiny_overrides
+from conftest import REFERENCE, REPO_ROOT, tiny_overrides
 
 
 def config_for_tests(**extra):
@@ -221,3 +223,71 @@ def test_initialise_from_ms_transformer_and_freeze_by_pattern(mini_data, tmp_pat
     with pytest.raises(C2FError, match="match no parameter"):
         train(config_for_tests(epochs=1, freeze='["nothing.*"]'), mini_data, mini_data / "train.csv",
               tmp_path / "bad", **quiet)
+
+
+@pytest.mark.parametrize("clusters", [2, 0])
+def test_negating_label_quaternions_changes_no_trained_weight(mini_data, tmp_path, clusters):
+    labels = read_labels(mini_data / "train.csv")
+    flipped = labels.subset(np.arange(len(labels)))
+    flipped.orientation[::3] *= -1.0  # a third of the rows, the same rotations
+    write_labels(flipped, tmp_path / "flipped.csv")
+    assert not np.array_equal(read_labels(tmp_path / "flipped.csv").orientation, labels.orientation)
+    config = config_for_tests(epochs=1, deterministic=True, **{"model.position_clusters": clusters,
+                                                               "model.orientation_clusters": clusters})
+    quiet = dict(log=lambda *_: None)
+    a = load_checkpoint(train(config, mini_data, mini_data / "train.csv", tmp_path / "as_is", **quiet))
+    b = load_checkpoint(train(config, mini_data, tmp_path / "flipped.csv", tmp_path / "flipped", **quiet))
+    assert a["step"] == b["step"] > 0
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    assert torch.equal(a["loss"]["s_q"], b["loss"]["s_q"])
+
+
+@pytest.fixture(scope="module")
+def run_from_authors_weights(mini_data, tmp_path_factory):
+    """One epoch from the authors' 8-head reference weights, their first two blocks frozen."""
+    if not REFERENCE.is_dir():
+        pytest.skip("../shared/reference is not present")
+    reference = torch.load(REFERENCE / "official_c2f_small.pt", weights_only=True)
+    folder = tmp_path_factory.mktemp("authors_init")
+    torch.save(reference["state_dict"], folder / "authors.pth")
+    sizes = {"model.backbone": "efficientnet-b0", "model.d_model": 256, "model.feedforward": 256,
+             "model.head_hidden": 1024, **{f"model.{branch}_{stack}_layers": 1 for branch in ("position", "orientation")
+                                            for stack in ("encoder", "decoder")}}
+    overrides = tiny_overrides(epochs=1, **sizes)
+    overrides += [f"init_from={folder / 'authors.pth'}", 'freeze=["backbone._conv_stem.*", "backbone._bn0.*", '
+                  '"backbone._blocks.0.*", "backbone._blocks.1.*"]']
+    config = apply_overrides(load_preset("tiny"), overrides)
+    assert config.model["heads"] == 4
+    lines = []
+    last = train(config, mini_data, mini_data / "train.csv", folder / "run", log=lines.append)
+    return load_official(reference["state_dict"]).state_dict(), load_checkpoint(last), lines
+
+
+def test_initialising_from_the_authors_weights_keeps_their_8_heads(run_from_authors_weights):
+    _, checkpoint, lines = run_from_authors_weights
+    assert checkpoint["model_config"]["heads"] == 8
+    assert model_from_checkpoint(checkpoint).position_transformer.encoder.layers[0].self_attn.heads == 8
+    assert any("trained with 8 attention heads" in line for line in lines)
+
+
+def test_frozen_batch_norm_statistics_do_not_move(run_from_authors_weights):
+    initial, checkpoint, _ = run_from_authors_weights
+    trained = checkpoint["model"]
+    for name in ("backbone._bn0.running_mean", "backbone._blocks.1._bn1.running_var",
+                 "backbone._blocks.0._depthwise_conv.weight"):
+        assert torch.equal(trained[name], initial[name]), name
+    # the trainable blocks' statistics did move, so the comparison can fail
+    assert not torch.allclose(trained["backbone._blocks.3._bn1.running_mean"],
+                              initial["backbone._blocks.3._bn1.running_mean"])
+
+
+def test_paper_presets_name_their_row_and_warn_without_a_starting_model(mini_data, tmp_path):
+    for name, table in (("7scenes", "Table III"), ("cambridge", "Table II"), ("all", "Table V")):
+        preset = load_preset(name)
+        assert preset.reproduces.startswith(table) and table in preset.description
+    lines = []
+    config = config_for_tests(epochs=1, reproduces="Table III (7Scenes), row c2f-MS-Transformer")
+    train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lines.append)
+    warnings = [line for line in lines if line.startswith("warning: this recipe reproduces Table III")]
+    assert len(warnings) == 1 and "no row of the paper" in warnings[0]

@@ -3,7 +3,8 @@
 An item is a dict::
 
     image                3×crop×crop float32, RGB, ImageNet mean/std normalised
-    pose                 7 float32 [x, y, z, qw, qx, qy, qz]
+    pose                 7 float32 [x, y, z, qw, qx, qy, qz]; q on the hemisphere of its
+                         centroid (w >= 0 without centroids), see c2f.clustering.orientation_targets
     scene                int64 index into ``dataset.scene_names``
     position_cluster     int64 (only when centroids are given)
     orientation_cluster  int64 (only when centroids are given)
@@ -44,6 +45,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
+from c2f.clustering import assign_clusters, orientation_targets
 from c2f.data.labels import Labels, check_images_exist, read_labels
 from c2f.errors import C2FError
 
@@ -281,12 +283,12 @@ class PoseDataset(Dataset):
         self.scene_names = list(scene_names)
         self.scene_ids = table.scene_ids(self.scene_names)
         check_images_exist(table, self.data_root)
-        self.poses = table.poses.astype(np.float32)
         self.position_clusters = self.orientation_clusters = None
         if centroids is not None:
-            from c2f.clustering import assign_clusters
-
             self.position_clusters, self.orientation_clusters = assign_clusters(table, centroids)
+        # the quaternion sign of the label file must not matter: see orientation_targets
+        targets = orientation_targets(table, centroids, self.orientation_clusters)
+        self.poses = np.concatenate([table.position, targets], axis=1).astype(np.float32)
         self.transform = PoseTransform(train, resize, crop, color_jitter)
 
     def __len__(self) -> int:

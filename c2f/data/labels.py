@@ -11,7 +11,16 @@ for 7-Scenes; Cambridge copies its files' world-to-camera quaternion, as the aut
 
 Every problem is reported with the file and the line (the header is line 1), when the file is
 read: nothing is skipped. Quaternions are normalised on reading (Cambridge's are not unit);
-their sign is kept.
+their sign is kept, and the raw norms stay on the table (``quaternion_norm``).
+
+A well-formed row can still hold a corrupt pose: the authors' GreatCourt training file has a
+camera 3.4e9 m from its scene, which drags a one-cluster centroid thousands of km away. Reading
+therefore checks every scene (all splits together) with a robust rule, :func:`find_pose_outliers`:
+a row is an outlier when its distance to the scene's per-axis median position exceeds
+``OUTLIER_FACTOR`` × the 90th percentile of those distances. The median and the percentile
+ignore a few wild rows; on the authors' 26 files the largest legitimate ratio max/p90 is 1.6
+(chess) and the corrupt row's is 6.8e7, so a factor of 10 leaves wide margins both ways. Such
+rows are an error by default; ``read_labels(..., outliers="drop")`` removes and records them.
 """
 
 from __future__ import annotations
@@ -29,11 +38,44 @@ COLUMNS = ("scene", "split", "seq", "img_path", "t1", "t2", "t3", "q1", "q2", "q
 POSITION_COLUMNS = ("t1", "t2", "t3")
 ORIENTATION_COLUMNS = ("q1", "q2", "q3", "q4")
 SPLITS = ("train", "val", "test")
+OUTLIER_POLICIES = ("error", "drop", "keep")
+
+# The outlier rule (see the module docstring). FACTOR: 6× above the largest legitimate max/p90
+# of the authors' files (1.6) and a unit slip (mm read as m, ×1000) is still caught. MIN_ROWS:
+# with fewer rows a single wild row moves the 90th percentile itself (from 11 rows on it cannot),
+# and a hand-made table of a few rows has no meaningful spread. MIN_DISTANCE: a floor for scenes
+# whose positions (nearly) coincide, where p90 is 0 and any offset would exceed 10 × p90; a
+# corrupt pose is far more than a metre off, a real scene spans at least that.
+OUTLIER_FACTOR = 10.0
+OUTLIER_PERCENTILE = 90
+OUTLIER_MIN_ROWS = 20
+OUTLIER_MIN_DISTANCE = 1.0  # metres
+
+
+@dataclass(frozen=True)
+class PoseOutlier:
+    """A row whose position lies far outside its scene (see :func:`find_pose_outliers`)."""
+
+    row: int  # 0-based, in the table that was checked
+    line: int  # in the labels file
+    scene: str
+    img_path: str
+    distance: float  # metres to the scene's median position
+    threshold: float  # metres
+
+    def threshold_reason(self) -> str:
+        """The threshold and where it comes from, for messages."""
+        spread = f"{OUTLIER_FACTOR:g} × its {OUTLIER_PERCENTILE}th-percentile distance"
+        if self.threshold > OUTLIER_MIN_DISTANCE:
+            return f"{self.threshold:.1f} m = {spread}"
+        return f"{self.threshold:.1f} m, the floor, as {spread} is less"
 
 
 @dataclass
 class Labels:
-    """Columns of a labels file as arrays; ``line_numbers`` point back into ``source``."""
+    """Columns of a labels file as arrays; ``line_numbers`` point back into ``source``.
+    ``quaternion_norm``: the orientations' norms before normalisation (ones when not given);
+    ``dropped_outliers``: rows removed on reading (``read_labels(..., outliers="drop")``)."""
 
     scene: list[str]
     split: list[str]
@@ -43,6 +85,8 @@ class Labels:
     orientation: np.ndarray  # N×4, unit quaternions (w, x, y, z)
     source: str = "<labels>"
     line_numbers: np.ndarray = field(default=None)  # type: ignore[assignment]
+    quaternion_norm: np.ndarray = field(default=None)  # type: ignore[assignment]
+    dropped_outliers: list[PoseOutlier] = field(default_factory=list)
 
     def __post_init__(self):
         self.position = np.asarray(self.position, dtype=np.float64).reshape(-1, 3)
@@ -50,8 +94,12 @@ class Labels:
         if self.line_numbers is None:
             self.line_numbers = np.arange(2, len(self.scene) + 2)
         self.line_numbers = np.asarray(self.line_numbers, dtype=np.int64)
+        if self.quaternion_norm is None:
+            self.quaternion_norm = np.ones(len(self.scene))
+        self.quaternion_norm = np.asarray(self.quaternion_norm, dtype=np.float64).reshape(-1)
+        self.dropped_outliers = list(self.dropped_outliers)
         lengths = {len(self.scene), len(self.split), len(self.seq), len(self.img_path),
-                   len(self.position), len(self.orientation), len(self.line_numbers)}
+                   len(self.position), len(self.orientation), len(self.line_numbers), len(self.quaternion_norm)}
         if len(lengths) != 1:
             raise ValueError(f"label columns differ in length: {sorted(lengths)}")
 
@@ -84,13 +132,15 @@ class Labels:
         return ids
 
     def subset(self, rows) -> "Labels":
-        """The rows selected by a boolean mask or an index array, in that order."""
+        """The rows selected by a boolean mask or an index array, in that order. The rows dropped
+        on reading stay recorded: they are still missing from the subset."""
         rows = np.asarray(rows)
         if rows.dtype == bool:
             rows = np.nonzero(rows)[0]
         pick = lambda column: [column[i] for i in rows]  # noqa: E731
         return Labels(pick(self.scene), pick(self.split), pick(self.seq), pick(self.img_path),
-                      self.position[rows], self.orientation[rows], self.source, self.line_numbers[rows])
+                      self.position[rows], self.orientation[rows], self.source, self.line_numbers[rows],
+                      self.quaternion_norm[rows], self.dropped_outliers)
 
     def select(self, split: str | None = None, scenes=None) -> "Labels":
         """Rows of one split and/or some scenes. A requested scene without rows is an error."""
@@ -119,16 +169,73 @@ class Labels:
             np.concatenate([t.orientation for t in tables]) if tables else np.zeros((0, 4)),
             source,
             np.concatenate([t.line_numbers for t in tables]) if tables else np.zeros(0, np.int64),
+            np.concatenate([t.quaternion_norm for t in tables]) if tables else np.zeros(0),
+            [outlier for t in tables for outlier in t.dropped_outliers],
         )
 
 
-def read_labels(path, split: str | None = None, scenes=None) -> Labels:
+def find_pose_outliers(labels: Labels) -> list[PoseOutlier]:
+    """Rows whose position is more than ``OUTLIER_FACTOR`` × the scene's 90th-percentile distance
+    (and more than ``OUTLIER_MIN_DISTANCE``) from the scene's per-axis median position, every
+    split of a scene together; scenes with fewer than ``OUTLIER_MIN_ROWS`` rows are not checked.
+    The rule finds isolated corrupt rows: it cannot see more than a tenth of a scene gone wrong."""
+    outliers = []
+    scenes = np.array(labels.scene, dtype=object)
+    for name in labels.scene_names:
+        rows = np.nonzero(scenes == name)[0]
+        if len(rows) < OUTLIER_MIN_ROWS:
+            continue
+        distance = np.linalg.norm(labels.position[rows] - np.median(labels.position[rows], axis=0), axis=1)
+        threshold = max(OUTLIER_FACTOR * float(np.percentile(distance, OUTLIER_PERCENTILE)), OUTLIER_MIN_DISTANCE)
+        for row, d in zip(rows, distance):
+            if d > threshold:
+                outliers.append(PoseOutlier(int(row), int(labels.line_numbers[row]), name,
+                                            labels.img_path[row], float(d), threshold))
+    return sorted(outliers, key=lambda outlier: outlier.row)
+
+
+def _metres(value: float) -> str:
+    return f"{value:.1f}" if value < 1e5 else f"{value:.2g}"
+
+
+def describe_outliers(source: str, outliers: list[PoseOutlier], shown: int = 3) -> str:
+    """The error for pose outliers in ``source``: the row itself when there is one, else the
+    first ``shown`` rows and the count."""
+    fix = "drop such rows (--drop-outliers)"
+    if len(outliers) == 1:
+        o = outliers[0]
+        return (f"{source}, line {o.line}: pose of {o.img_path} is {_metres(o.distance)} m from the median "
+                f"position of scene '{o.scene}' (threshold {o.threshold_reason()}); fix the row or {fix}")
+    listed = "; ".join(f"line {o.line}: {o.img_path} {_metres(o.distance)} m from the median of scene "
+                       f"'{o.scene}' (threshold {o.threshold_reason()})" for o in outliers[:shown])
+    more = f"; and {len(outliers) - shown} more" if len(outliers) > shown else ""
+    return f"{source}: {len(outliers)} poses far outside their scene: {listed}{more}; fix the rows or {fix}"
+
+
+def describe_dropped(labels: Labels, shown: int = 5) -> str:
+    """One paragraph on the rows dropped on reading (empty when none were)."""
+    dropped = labels.dropped_outliers
+    if not dropped:
+        return ""
+    listed = ", ".join(f"line {o.line} ({o.scene}, {o.img_path}, {_metres(o.distance)} m)" for o in dropped[:shown])
+    more = f" and {len(dropped) - shown} more" if len(dropped) > shown else ""
+    return (f"{labels.source}: dropped {len(dropped)} row(s) far outside their scene "
+            f"(distance to the scene's median position): {listed}{more}")
+
+
+def read_labels(path, split: str | None = None, scenes=None, outliers: str = "error") -> Labels:
     """Read and validate a labels CSV; optionally keep one split and some scenes.
 
     Raises :class:`C2FError` naming the file, line and field for: a missing file, a missing
     column, a short row, a non-numeric / NaN / infinite number, a zero-norm quaternion, an
     unknown split, an empty scene name or image path, and a requested scene without rows.
+
+    ``outliers`` (the check of :func:`find_pose_outliers`, on the whole file before any
+    selection): ``"error"`` raises a :class:`C2FError` naming the rows, ``"drop"`` removes them
+    and records them in ``dropped_outliers``, ``"keep"`` does not check.
     """
+    if outliers not in OUTLIER_POLICIES:
+        raise ValueError(f"outliers={outliers!r}: expected one of {', '.join(OUTLIER_POLICIES)}")
     path = Path(path)
     if not path.is_file():
         raise C2FError(f"{path}: labels file not found")
@@ -178,15 +285,41 @@ def read_labels(path, split: str | None = None, scenes=None) -> Labels:
         line_numbers.append(line)
 
     numbers = np.array(numbers, dtype=np.float64).reshape(-1, 7)
-    orientation = numbers[:, 3:]
-    orientation = orientation / np.linalg.norm(orientation, axis=1, keepdims=True)
-    labels = Labels(scene, split_column, seq, img_path, numbers[:, :3], orientation, str(path),
-                    np.array(line_numbers, dtype=np.int64))
+    norm = np.linalg.norm(numbers[:, 3:], axis=1)
+    labels = Labels(scene, split_column, seq, img_path, numbers[:, :3], numbers[:, 3:] / norm[:, None], str(path),
+                    np.array(line_numbers, dtype=np.int64), norm)
     if len(labels) == 0:
         raise C2FError(f"{path}: no rows after the header")
+    if outliers != "keep":
+        found = find_pose_outliers(labels)
+        if found and outliers == "error":
+            raise C2FError(describe_outliers(labels.source, found))
+        if found:
+            keep = np.ones(len(labels), dtype=bool)
+            keep[[o.row for o in found]] = False
+            labels = labels.subset(keep)
+            labels.dropped_outliers = found
     if split is not None or scenes is not None:
         labels = labels.select(split=split, scenes=scenes)
     return labels
+
+
+def format_scene_summary(labels: Labels) -> str:
+    """A table, one line per scene: rows per split, the size of the bounding box of the positions
+    along each axis, the range of the quaternion norms as written in the file, rows with w < 0."""
+    lines = [f"{labels.source}: {len(labels)} rows, {len(labels.scene_names)} scene(s)",
+             f"{'scene':<16}{'train':>7}{'val':>7}{'test':>7}   {'bounding box x × y × z (m)':<34}"
+             f"{'raw |q| min..max':<18}{'w < 0':>6}"]
+    scenes = np.array(labels.scene, dtype=object)
+    splits = np.array(labels.split, dtype=object)
+    for name in labels.scene_names:
+        rows = scenes == name
+        counts = "".join(f"{int(np.sum(rows & (splits == split))):>7}" for split in SPLITS)
+        extent = " × ".join(f"{v:.4g}" for v in np.ptp(labels.position[rows], axis=0))
+        norm = labels.quaternion_norm[rows]
+        lines.append(f"{name:<16}{counts}   {extent:<34}{f'{norm.min():.3f}..{norm.max():.3f}':<18}"
+                     f"{int(np.sum(labels.orientation[rows, 0] < 0)):>6}")
+    return "\n".join(lines)
 
 
 def write_labels(labels: Labels, path) -> Path:
