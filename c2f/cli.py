@@ -285,8 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(run=_train)
 
     evaluate = commands.add_parser("evaluate", help="per-scene median errors of a checkpoint",
-                                   description="Evaluate a checkpoint on a labels file; the model sees only the images "
-                                               "(it picks the scene and the clusters itself).")
+                                   description="Evaluate a checkpoint on a labels file. By default the model sees only "
+                                               "the images (it picks the scene and the clusters itself); --protocol "
+                                               "authors measures as the paper's c2f numbers were measured.")
     evaluate.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint (last.pt or converted)")
     evaluate.add_argument("--data", required=True, type=Path, help="data root")
     evaluate.add_argument("--labels", required=True, type=Path, help="labels CSV to evaluate (all rows unless --split)")

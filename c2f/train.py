@@ -19,8 +19,11 @@ One :class:`TrainConfig` (a preset file from ``c2f/presets`` plus ``--set`` over
   (``batch_size`` is per process), gradients are averaged by DDP, and only rank 0 logs and writes.
 
 Deviations from the authors' training code: the learnable ``s_x``/``s_q`` live in the loss module
-and are optimised with the model (as theirs), the metrics log is JSON lines, and centroids are
-fitted on the training labels here and stored in the checkpoint instead of in ``.sav`` pickles.
+and are optimised with the model (as theirs), the metrics log is JSON lines, centroids are
+fitted on the training labels here and stored in the checkpoint instead of in ``.sav`` pickles,
+and orientation targets lie on their centroid's hemisphere (``c2f.clustering.orientation_targets``).
+As theirs, frozen parts run in eval mode (fixed BatchNorm statistics, no dropout), and
+``init_from`` keeps the head count its weights were trained with (8 for the authors' files).
 """
 
 from __future__ import annotations
