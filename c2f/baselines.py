@@ -19,9 +19,10 @@ the nearest image's scene (``interpolated``; averaging positions across scenes m
 Our interpolation weights each pose by its inverse descriptor distance; Sattler et al.
 interpolate differently (from a linear combination of the retrieved images' descriptors), so
 take this as the same idea, not their exact formula. Quaternions are put on one hemisphere
-before averaging (``q`` and ``-q`` are one rotation) and renormalised. The descriptor is the pooled 1280-d feature of the pretrained
-Lite0 ImageNet classifier, L2-normalised (Sattler et al. use DenseVLAD; a pretrained CNN's
-pooled feature is the off-the-shelf choice that needs no extra training or download here).
+before averaging (``q`` and ``-q`` are one rotation) and renormalised. The descriptor is the
+pooled 1280-d feature of the pretrained Lite0 ImageNet classifier, L2-normalised (Sattler et
+al. use DenseVLAD; a pretrained CNN's pooled feature is the off-the-shelf choice that needs no
+extra training or download here).
 The database holds every scene's training images, so retrieval also tells the scene.
 """
 
@@ -31,7 +32,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from c2f.backbone import build_backbone, build_classifier
+from c2f.config import TrainConfig
+from c2f.data.sampling import EpochSampler, SeededItems
+from c2f.geometry import align_hemisphere
+from c2f.loss import C2FLoss
 from c2f.model import POSITION_ENDPOINT, RegressionHead
+from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer, make_scheduler
 
 
 class PoseNetAPR(nn.Module):
@@ -47,8 +54,6 @@ class PoseNetAPR(nn.Module):
 
     def __init__(self, backbone: str = "efficientnet-lite0", pretrained=True, hidden: int = 1024):
         super().__init__()
-        from c2f.backbone import build_backbone
-
         self.backbone = build_backbone(backbone, pretrained=pretrained, endpoints=(POSITION_ENDPOINT,))
         self.head = RegressionHead(self.backbone.endpoint_channels[POSITION_ENDPOINT], hidden, 7)
         # Start exactly at the mean pose: the output layer learns first, then the rest.
@@ -59,8 +64,6 @@ class PoseNetAPR(nn.Module):
     def set_mean_pose(self, poses) -> None:
         """Centre on the training poses (N, 7): mean position, and the renormalised mean of the
         quaternions put on one hemisphere (``c2f.geometry.align_hemisphere``)."""
-        from c2f.geometry import align_hemisphere
-
         poses = np.asarray(poses, dtype=np.float64)
         quaternions = align_hemisphere(poses[:, 3:])
         mean_q = quaternions.mean(axis=0)
@@ -71,48 +74,38 @@ class PoseNetAPR(nn.Module):
         features = self.backbone(images)[POSITION_ENDPOINT].mean(dim=(2, 3))
         pose = self.mean_pose + self.head(features)
         batch = images.shape[0]
-        return {"pose": pose, "scene_log_probs": pose.new_zeros(batch, 1),
-                "scene": torch.zeros(batch, dtype=torch.long, device=pose.device),
-                "position_cluster_log_probs": pose.new_zeros(batch, 0),
-                "orientation_cluster_log_probs": pose.new_zeros(batch, 0)}
+        return {
+            "pose": pose,
+            "scene_log_probs": pose.new_zeros(batch, 1),
+            "scene": torch.zeros(batch, dtype=torch.long, device=pose.device),
+            "position_cluster_log_probs": pose.new_zeros(batch, 0),
+            "orientation_cluster_log_probs": pose.new_zeros(batch, 0),
+        }
 
 
-def train_apr(model: PoseNetAPR, dataset, steps: int, batch_size: int, lr: float, seed: int = 0,
-              s_x: float = 0.0, s_q: float = -3.0, weight_decay: float = 1e-4, lr_step: int | None = None,
-              lr_gamma: float = 0.1, adam_betas=(0.9, 0.999), adam_eps: float = 1e-10, freeze=(),
-              log=None) -> list[float]:
+def train_apr(
+    model: PoseNetAPR, dataset, config: TrainConfig, steps: int, seed: int = 0, lr_step: int | None = None, log=None
+) -> list[float]:
     """Train ``model`` on a one-scene :class:`c2f.data.dataset.PoseDataset` for ``steps`` Adam
-    steps; returns the losses. The learning rate is multiplied by ``lr_gamma`` every ``lr_step``
-    steps (None: after three quarters of them), as c2f.train's StepLR does every ``lr_step``
-    epochs. ``freeze``: fnmatch patterns of parameter names; one that matches nothing is an error.
+    steps with ``config``'s batch size, optimiser, loss weights and frozen parameters; returns the
+    losses. The learning rate is multiplied by ``config.lr_gamma`` every ``lr_step`` *steps*
+    (None: after three quarters of them), as c2f.train's schedule does every ``lr_step`` epochs.
 
     Sample order and augmentation come from ``seed`` alone, through the same sampler as
     ``c2f.train`` (so a baseline and a Transformer with the same seed see comparable draws).
     """
-    import fnmatch
-
-    from c2f.loss import C2FLoss
-    from c2f.train import EpochSampler, SeededItems
-
     torch.manual_seed(seed)
     model.set_mean_pose(dataset.poses)
-    names = [name for name, _ in model.named_parameters()]
-    for pattern in freeze:
-        if not any(fnmatch.fnmatch(name, pattern) for name in names):
-            raise ValueError(f"freeze pattern {pattern!r} matches no parameter of {type(model).__name__}")
-    for name, parameter in model.named_parameters():
-        if any(fnmatch.fnmatch(name, pattern) for pattern in freeze):
-            parameter.requires_grad_(False)
-    criterion = C2FLoss(s_x, s_q)
-    parameters = [p for p in list(model.parameters()) + list(criterion.parameters()) if p.requires_grad]
-    optimizer = torch.optim.Adam(parameters, lr=lr, betas=tuple(adam_betas), eps=adam_eps, weight_decay=weight_decay)
-    decay_every = lr_step if lr_step is not None else max(1, steps * 3 // 4)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=max(1, decay_every), gamma=lr_gamma)
-    sampler = EpochSampler(np.zeros(len(dataset), dtype=np.int64), batch_size, seed)
+    freeze(model, config.freeze)
+    criterion = C2FLoss(config.s_x, config.s_q)
+    optimizer = make_optimizer([model, criterion], config)
+    scheduler = make_scheduler(optimizer, lr_step if lr_step is not None else max(1, steps * 3 // 4), config.lr_gamma)
+    sampler = EpochSampler(np.zeros(len(dataset), dtype=np.int64), config.batch_size, seed)
     if sampler.steps_per_epoch() == 0:
-        raise ValueError(f"{len(dataset)} training images make no full batch of {batch_size}")
-    loader = torch.utils.data.DataLoader(SeededItems(dataset), batch_size=batch_size, sampler=sampler)
+        raise ValueError(f"{len(dataset)} training images make no full batch of {config.batch_size}")
+    loader = torch.utils.data.DataLoader(SeededItems(dataset), batch_size=config.batch_size, sampler=sampler)
     model.train()
+    frozen_modules_to_eval(model)
     losses, epoch = [], 0
     while len(losses) < steps:
         sampler.set_epoch(epoch)
@@ -150,7 +143,6 @@ class ImageRetrieval:
     """
 
     def __init__(self, k: int = 3, backbone: str = "efficientnet-lite0", pretrained=True, batch_size: int = 32):
-        from c2f.backbone import build_classifier
 
         if k < 1:
             raise ValueError(f"k must be at least 1, got {k}")
@@ -166,7 +158,7 @@ class ImageRetrieval:
         vectors = [torch.nn.functional.normalize(self.network.features(batch["image"]), dim=1) for batch in loader]
         return torch.cat(vectors).numpy().astype(np.float32)
 
-    def fit(self, dataset) -> "ImageRetrieval":
+    def fit(self, dataset) -> ImageRetrieval:
         self.descriptors = self.describe(dataset)
         self.poses = np.asarray(dataset.poses, dtype=np.float64)
         self.scenes = np.asarray(dataset.scene_ids)
@@ -178,7 +170,6 @@ class ImageRetrieval:
         return self.predict_descriptors(self.describe(dataset))
 
     def predict_descriptors(self, queries: np.ndarray) -> dict:
-        from c2f.geometry import align_hemisphere
 
         # Unit vectors: squared distance = 2 - 2 cos, in float64 so that an exact match comes
         # out as 0 (float32 leaves ~5e-4); clip the rounding below 0.
@@ -201,7 +192,12 @@ class ImageRetrieval:
             interpolated[i, 3:] = mean_q / np.linalg.norm(mean_q)
         nearest_pose = self.poses[nearest].copy()
         nearest_pose[:, 3:] /= np.linalg.norm(nearest_pose[:, 3:], axis=1, keepdims=True)
-        return {"nearest": nearest_pose, "interpolated": interpolated, "scene": self.scenes[nearest],
-                "neighbours": neighbours,
-                "distances": np.where(neighbours >= 0, np.take_along_axis(distances, np.maximum(neighbours, 0), axis=1),
-                                      np.inf)}
+        return {
+            "nearest": nearest_pose,
+            "interpolated": interpolated,
+            "scene": self.scenes[nearest],
+            "neighbours": neighbours,
+            "distances": np.where(
+                neighbours >= 0, np.take_along_axis(distances, np.maximum(neighbours, 0), axis=1), np.inf
+            ),
+        }

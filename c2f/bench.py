@@ -3,22 +3,19 @@
 ``latency_study`` re-measures the paper's scalability table on this machine: forward time at
 batch 1, 224×224, and model size for 1 … 1000 scenes with 2 and 6 layers per encoder and
 decoder, next to the FLOPs of each forward pass and the share of this machine's measured
-matrix-multiply rate that the forward pass reaches.
+matrix-multiply rate it reaches. Sizes are set beside the paper's (``PAPER_SIZE_MB``), which
+count backbone parts the authors compute and never use (we do not build those); the paper gives
+no runtime we could set beside ours on this hardware, so none is printed.
 
-Paper facts used for comparison: 74.6 MB for the 6-layer model and 40.8 MB for the 2+2-layer
-model (the authors' code really holds 74.3 MB, 4.46 M floats of it in backbone parts that are
-computed and never used; we do not build those). The paper gives no runtime we could set
-beside ours on this hardware, so none is printed.
+Each row times the model as built (``eager_ms``), as ``c2f.inference.prepare_for_inference``
+leaves it (``ms``: BatchNorm folded, channels-last) and, where the processor (or GPU) has native
+bf16 matrix units (``bf16_supported``), prepared with bf16 Transformers (``bf16_ms``);
+``pose_difference`` says how far that moves the pose. ``train_throughput`` times full optimiser
+steps (forward, C2F loss, backward, Adam) on random images at a preset's crop size.
 
-Each row times the model as built (``eager_ms``) and as ``c2f.inference.prepare_for_inference``
-leaves it (``ms``: BatchNorm folded, channels-last), and, where the processor (or GPU) has native
-bf16 matrix units (``bf16_supported``), the prepared model with bf16 Transformers (``bf16_ms``);
-``pose_difference`` says how far the bf16 pose moves from the fp32 one. ``train_throughput`` times full optimiser steps (forward,
-C2F loss, backward, Adam) on random images at a preset's crop size.
-
-On a shared machine, timings of a multi-threaded forward pass swing by large factors when other
-processes hold the cores (each parallel region waits for its slowest thread); note the load
-(``os.getloadavg``, stored in the study) beside any number you quote.
+On a shared machine multi-threaded timings swing by large factors when other processes hold the
+cores (each parallel region waits for its slowest thread): note the load (``os.getloadavg``,
+stored in the study) beside any number you quote.
 """
 
 from __future__ import annotations
@@ -30,14 +27,37 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
+from torch.nn.attention import SDPBackend, sdpa_kernel
+from torch.utils.flop_counter import FlopCounterMode
+
+from c2f.config import ModelConfig, TrainConfig, load_preset
+from c2f.evaluate import pose_errors
+from c2f.inference import prepare_for_inference
+from c2f.loss import C2FLoss
+from c2f.model import C2FMSTransformer
+from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer
 
 PAPER_SIZE_MB = {2: 40.8, 6: 74.6}
 SCENE_COUNTS = (1, 4, 7, 10, 100, 500, 1000)
 # A latency study small enough for a test or a smoke run: every field, none of the waiting.
 QUICK_LATENCY = {"scene_counts": (1, 7), "layer_counts": (2,), "repeats": 2, "warmup": 1, "image_size": 64}
-LATENCY_ROW_FIELDS = ("layers", "scenes", "parameters", "size_mb", "paper_size_mb", "gflops", "eager_ms", "ms",
-                      "floor_ms", "fraction_of_fp32_rate", "bf16_ms", "bf16_speedup", "fraction_of_bf16_rate")
+LATENCY_ROW_FIELDS = (
+    "layers",
+    "scenes",
+    "parameters",
+    "size_mb",
+    "paper_size_mb",
+    "gflops",
+    "eager_ms",
+    "ms",
+    "floor_ms",
+    "fraction_of_fp32_rate",
+    "bf16_ms",
+    "bf16_speedup",
+    "fraction_of_bf16_rate",
+)
 # Scenes of the data each preset is meant for (the presets leave num_scenes to the data).
 PRESET_SCENES = {"tiny": 4, "7scenes": 7, "cambridge": 4, "all": 11, "bench": 7}
 
@@ -72,11 +92,6 @@ def pose_difference(model, images, dtype=torch.bfloat16) -> dict:
     image jumps to another centroid, as it would in deployment) and the same four statistics
     over the images whose selection did not change (``*_unchanged``; NaN-free: 0 when none).
     """
-    import numpy as np
-
-    from c2f.geometry import orientation_error_deg, position_error
-    from c2f.inference import prepare_for_inference
-
     was_training = model.training
     model.eval()
     try:
@@ -86,8 +101,7 @@ def pose_difference(model, images, dtype=torch.bfloat16) -> dict:
     finally:
         model.train(was_training)
     expected, got = reference["pose"].double().cpu().numpy(), reduced["pose"].double().cpu().numpy()
-    position = position_error(got[:, :3], expected[:, :3])
-    orientation = orientation_error_deg(got[:, 3:], expected[:, 3:])
+    position, orientation = pose_errors(got, expected)
     changed = np.zeros(len(position), dtype=bool)
     for name in ("scene", "position_cluster", "orientation_cluster"):
         changed |= (reference[name] != reduced[name]).cpu().numpy()
@@ -101,9 +115,14 @@ def pose_difference(model, images, dtype=torch.bfloat16) -> dict:
 
 
 def _machine(rates) -> dict:
-    return {"processor": platform.processor() or platform.machine(), "cpu_capability":
-            torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads(), "torch": torch.__version__,
-            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None, **rates}
+    return {
+        "processor": platform.processor() or platform.machine(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        **rates,
+    }
 
 
 def matmul_rate(dtype=torch.float32, size: int = 1024, seconds: float = 0.5) -> float:
@@ -121,9 +140,6 @@ def matmul_rate(dtype=torch.float32, size: int = 1024, seconds: float = 0.5) -> 
 
 def forward_flops(model, images) -> int:
     """FLOPs of one forward pass, counted by torch's FlopCounterMode (a multiply-add is 2 FLOPs)."""
-    from torch.nn.attention import SDPBackend, sdpa_kernel
-    from torch.utils.flop_counter import FlopCounterMode
-
     counter = FlopCounterMode(display=False)
     requires_grad = [p.requires_grad for p in model.parameters()]
     model.requires_grad_(False)
@@ -134,7 +150,7 @@ def forward_flops(model, images) -> int:
         with sdpa_kernel(SDPBackend.MATH), counter:
             model(images)
     finally:
-        for parameter, flag in zip(model.parameters(), requires_grad):
+        for parameter, flag in zip(model.parameters(), requires_grad, strict=True):
             parameter.requires_grad_(flag)
     return int(counter.get_total_flops())
 
@@ -166,8 +182,17 @@ def model_size(model) -> tuple[int, float]:
     return parameters, stored / 1e6
 
 
-def latency_study(scene_counts=SCENE_COUNTS, layer_counts=(2, 6), repeats: int = 10, image_size: int = 224,
-                  backbone: str = "efficientnet-b0", log=print, bf16=None, threads=None, warmup: int = 3) -> dict:
+def latency_study(
+    scene_counts=SCENE_COUNTS,
+    layer_counts=(2, 6),
+    repeats: int = 10,
+    image_size: int = 224,
+    backbone: str = "efficientnet-b0",
+    log=print,
+    bf16=None,
+    threads=None,
+    warmup: int = 3,
+) -> dict:
     """Time, size and FLOPs of the paper's model for each number of scenes and layers.
 
     ``bf16``: also time bf16 autocast (None: where :func:`bf16_supported`). The result is a
@@ -175,8 +200,8 @@ def latency_study(scene_counts=SCENE_COUNTS, layer_counts=(2, 6), repeats: int =
     None when bf16 is not timed). ``floor_ms`` is the FLOP count at the measured fp32
     matrix-multiply rate: no forward pass on this machine can be faster than that.
     ``threads``: torch's intra-op threads for the study (None: leave as is). On a busy machine
-    use fewer threads than cores: a 2-thread forward pass with one core taken by another
-    process measured 4-15 times slower here than on 1 thread.
+    use fewer threads than cores: one core taken by another process slows a 2-thread forward
+    pass down several-fold, below the speed of 1 thread.
     """
     if threads is not None:
         previous = torch.get_num_threads()
@@ -185,49 +210,81 @@ def latency_study(scene_counts=SCENE_COUNTS, layer_counts=(2, 6), repeats: int =
             return latency_study(scene_counts, layer_counts, repeats, image_size, backbone, log, bf16, None, warmup)
         finally:
             torch.set_num_threads(previous)
-    from c2f.inference import prepare_for_inference
-    from c2f.model import C2FMSTransformer, ModelConfig
-
     if bf16 is None:
         bf16 = bf16_supported("cpu")
     torch.manual_seed(0)
-    rates = {"fp32_gflops": matmul_rate(torch.float32),
-             "bf16_gflops": matmul_rate(torch.bfloat16) if bf16 else None}
+    rates = {"fp32_gflops": matmul_rate(torch.float32), "bf16_gflops": matmul_rate(torch.bfloat16) if bf16 else None}
     images = torch.randn(1, 3, image_size, image_size)
     rows = []
     for layers in layer_counts:
         for scenes in scene_counts:
-            config = ModelConfig(num_scenes=scenes, position_clusters=1, orientation_clusters=2,
-                                 position_encoder_layers=layers, position_decoder_layers=layers,
-                                 orientation_encoder_layers=layers, orientation_decoder_layers=layers,
-                                 backbone=backbone)
-            model = C2FMSTransformer(config).eval()
-            parameters, megabytes = model_size(model)
-            flops = forward_flops(model, images)
-            eager_seconds = median_forward_seconds(model, images, repeats=repeats, warmup=warmup)
-            seconds = median_forward_seconds(prepare_for_inference(model), images, repeats=repeats, warmup=warmup)
-            row = {"layers": layers, "scenes": scenes, "parameters": parameters, "size_mb": megabytes,
-                   "paper_size_mb": PAPER_SIZE_MB.get(layers), "gflops": flops / 1e9,
-                   "eager_ms": 1000 * eager_seconds, "ms": 1000 * seconds,
-                   "floor_ms": 1000 * flops / 1e9 / rates["fp32_gflops"],
-                   "fraction_of_fp32_rate": flops / seconds / 1e9 / rates["fp32_gflops"],
-                   "bf16_ms": None, "bf16_speedup": None, "fraction_of_bf16_rate": None}
-            if bf16:
-                bf16_seconds = median_forward_seconds(prepare_for_inference(model, torch.bfloat16), images,
-                                                      repeats=repeats, warmup=warmup)
-                row.update(bf16_ms=1000 * bf16_seconds, bf16_speedup=seconds / bf16_seconds,
-                           fraction_of_bf16_rate=flops / bf16_seconds / 1e9 / rates["bf16_gflops"])
-            rows.append(row)
+            rows.append(_latency_row(layers, scenes, backbone, images, rates, bf16, repeats, warmup))
             if log:
-                text = (f"layers {layers} scenes {scenes:>5}: {row['ms']:8.1f} ms (eager {row['eager_ms']:6.1f}, "
-                        f"floor {row['floor_ms']:6.1f})  "
-                        f"{row['gflops']:6.2f} GFLOP  {row['size_mb']:6.1f} MB  "
-                        f"{100 * row['fraction_of_fp32_rate']:5.1f}% of fp32 peak")
-                if bf16:
-                    text += f"  bf16 {row['bf16_ms']:8.1f} ms ({100 * row['fraction_of_bf16_rate']:5.1f}% of bf16 peak)"
-                log(text)
-    return {"machine": _machine(rates), "image_size": image_size, "batch_size": 1, "repeats": repeats,
-            "backbone": backbone, "rows": rows}
+                log(_latency_line(rows[-1]))
+    return {
+        "machine": _machine(rates),
+        "image_size": image_size,
+        "batch_size": 1,
+        "repeats": repeats,
+        "backbone": backbone,
+        "rows": rows,
+    }
+
+
+def _latency_row(layers, scenes, backbone, images, rates, bf16, repeats, warmup) -> dict:
+    """One row of :func:`latency_study`: the paper's model with ``layers`` layers per stack."""
+    config = ModelConfig(
+        num_scenes=scenes,
+        position_clusters=1,
+        orientation_clusters=2,
+        position_encoder_layers=layers,
+        position_decoder_layers=layers,
+        orientation_encoder_layers=layers,
+        orientation_decoder_layers=layers,
+        backbone=backbone,
+    )
+    model = C2FMSTransformer(config).eval()
+    parameters, megabytes = model_size(model)
+    flops = forward_flops(model, images)
+    eager_seconds = median_forward_seconds(model, images, repeats=repeats, warmup=warmup)
+    seconds = median_forward_seconds(prepare_for_inference(model), images, repeats=repeats, warmup=warmup)
+    row = {
+        "layers": layers,
+        "scenes": scenes,
+        "parameters": parameters,
+        "size_mb": megabytes,
+        "paper_size_mb": PAPER_SIZE_MB.get(layers),
+        "gflops": flops / 1e9,
+        "eager_ms": 1000 * eager_seconds,
+        "ms": 1000 * seconds,
+        "floor_ms": 1000 * flops / 1e9 / rates["fp32_gflops"],
+        "fraction_of_fp32_rate": flops / seconds / 1e9 / rates["fp32_gflops"],
+        "bf16_ms": None,
+        "bf16_speedup": None,
+        "fraction_of_bf16_rate": None,
+    }
+    if bf16:
+        bf16_seconds = median_forward_seconds(
+            prepare_for_inference(model, torch.bfloat16), images, repeats=repeats, warmup=warmup
+        )
+        row.update(
+            bf16_ms=1000 * bf16_seconds,
+            bf16_speedup=seconds / bf16_seconds,
+            fraction_of_bf16_rate=flops / bf16_seconds / 1e9 / rates["bf16_gflops"],
+        )
+    return row
+
+
+def _latency_line(row: dict) -> str:
+    text = (
+        f"layers {row['layers']} scenes {row['scenes']:>5}: {row['ms']:8.1f} ms (eager {row['eager_ms']:6.1f}, "
+        f"floor {row['floor_ms']:6.1f})  "
+        f"{row['gflops']:6.2f} GFLOP  {row['size_mb']:6.1f} MB  "
+        f"{100 * row['fraction_of_fp32_rate']:5.1f}% of fp32 peak"
+    )
+    if row["bf16_ms"] is not None:
+        text += f"  bf16 {row['bf16_ms']:8.1f} ms ({100 * row['fraction_of_bf16_rate']:5.1f}% of bf16 peak)"
+    return text
 
 
 def run_latency(out=None, quick: bool = False, threads=None, log=print) -> dict:
@@ -254,15 +311,20 @@ def format_latency(study: dict) -> str:
     with_bf16 = machine.get("bf16_gflops") is not None
     bf16_rate = f", bf16 {machine['bf16_gflops']:.0f} GFLOP/s" if with_bf16 else " (bf16 not timed)"
     load = machine.get("load_average")
-    lines = [f"forward pass, batch 1, {study['image_size']}×{study['image_size']}, {machine['threads']} thread(s); "
-             f"matmul rate fp32 {machine['fp32_gflops']:.0f} GFLOP/s{bf16_rate}"
-             + (f"; load average {load[0]:.2f}" if load else ""),
-             f"{'layers':>6}{'scenes':>8}{'eager ms':>10}{'ms':>9}{'floor ms':>10}{'GFLOP':>8}{'MB':>8}{'paper MB':>10}"
-             f"{'% fp32 peak':>13}" + (f"{'bf16 ms':>10}{'speed-up':>10}{'% bf16 peak':>13}" if with_bf16 else "")]
+    lines = [
+        f"forward pass, batch 1, {study['image_size']}×{study['image_size']}, {machine['threads']} thread(s); "
+        f"matmul rate fp32 {machine['fp32_gflops']:.0f} GFLOP/s{bf16_rate}"
+        + (f"; load average {load[0]:.2f}" if load else ""),
+        f"{'layers':>6}{'scenes':>8}{'eager ms':>10}{'ms':>9}{'floor ms':>10}{'GFLOP':>8}{'MB':>8}{'paper MB':>10}"
+        f"{'% fp32 peak':>13}" + (f"{'bf16 ms':>10}{'speed-up':>10}{'% bf16 peak':>13}" if with_bf16 else ""),
+    ]
     for row in study["rows"]:
         paper = f"{row['paper_size_mb']:.1f}" if row["paper_size_mb"] else "-"
-        line = (f"{row['layers']:>6}{row['scenes']:>8}{row.get('eager_ms', float('nan')):>10.1f}{row['ms']:>9.1f}{row.get('floor_ms', float('nan')):>10.1f}"
-                f"{row['gflops']:>8.2f}{row['size_mb']:>8.1f}{paper:>10}{100 * row['fraction_of_fp32_rate']:>13.1f}")
+        line = (
+            f"{row['layers']:>6}{row['scenes']:>8}{row.get('eager_ms', float('nan')):>10.1f}{row['ms']:>9.1f}"
+            f"{row.get('floor_ms', float('nan')):>10.1f}"
+            f"{row['gflops']:>8.2f}{row['size_mb']:>8.1f}{paper:>10}{100 * row['fraction_of_fp32_rate']:>13.1f}"
+        )
         if with_bf16 and row.get("bf16_ms") is not None:
             line += f"{row['bf16_ms']:>10.1f}{row['bf16_speedup']:>9.2f}×{100 * row['fraction_of_bf16_rate']:>13.1f}"
         lines.append(line)
@@ -272,14 +334,20 @@ def format_latency(study: dict) -> str:
 # ---------------------------------------------------------------------- training throughput
 
 
-def _train_config(preset):
-    from c2f.train import TrainConfig, load_preset
-
+def _train_config(preset) -> TrainConfig:
     return preset if isinstance(preset, TrainConfig) else load_preset(preset)
 
 
-def train_throughput(preset="tiny", steps: int = 3, batch_size: int = 8, dtype=None, warmup: int = 1,
-                     num_scenes=None, model_overrides=None, device="cpu") -> float:
+def train_throughput(
+    preset="tiny",
+    steps: int = 3,
+    batch_size: int = 8,
+    dtype=None,
+    warmup: int = 1,
+    num_scenes=None,
+    model_overrides=None,
+    device="cpu",
+) -> float:
     """Images per second of full training steps for a preset's model at its crop size.
 
     Each step: forward in training mode with ground-truth scene and cluster ids, the C2F loss
@@ -289,27 +357,18 @@ def train_throughput(preset="tiny", steps: int = 3, batch_size: int = 8, dtype=N
     depend on what the pixels show. ``warmup`` untimed steps first. ``model_overrides`` replaces
     model settings (e.g. a smaller width for a test); the backbone is never pretrained here.
     """
-    import fnmatch
-
-    from c2f.loss import C2FLoss
-    from c2f.model import C2FMSTransformer, ModelConfig
-
     config = _train_config(preset)
     name = preset if isinstance(preset, str) else ""
-    values = {**config.model, **(model_overrides or {}), "pretrained_backbone": False}
-    if num_scenes or "num_scenes" not in values:
-        values["num_scenes"] = num_scenes or PRESET_SCENES.get(Path(name).stem, 7)
+    values = {**config.model.to_dict(), **(model_overrides or {}), "pretrained_backbone": False}
+    values["num_scenes"] = num_scenes or values["num_scenes"] or PRESET_SCENES.get(Path(name).stem, 7)
     model_config = ModelConfig.from_dict(values, source=f"preset {name or 'config'}, model")
     device = torch.device(device)
     torch.manual_seed(0)
     model = C2FMSTransformer(model_config).to(device).train()
-    for parameter_name, parameter in model.named_parameters():
-        if any(fnmatch.fnmatch(parameter_name, pattern) for pattern in config.freeze):
-            parameter.requires_grad_(False)
+    freeze(model, config.freeze)
+    frozen_modules_to_eval(model)
     loss_fn = C2FLoss(config.s_x, config.s_q, learnable=config.learnable_loss_weights).to(device)
-    trainable = [p for p in list(model.parameters()) + list(loss_fn.parameters()) if p.requires_grad]
-    optimizer = torch.optim.Adam(trainable, lr=config.lr, betas=tuple(config.adam_betas), eps=config.adam_eps,
-                                 weight_decay=config.weight_decay)
+    optimizer = make_optimizer([model, loss_fn], config)
     generator = torch.Generator().manual_seed(0)
     side = config.crop
     scenes, kx, kq = model_config.num_scenes, model_config.position_clusters, model_config.orientation_clusters
@@ -324,8 +383,9 @@ def train_throughput(preset="tiny", steps: int = 3, batch_size: int = 8, dtype=N
         scene, position_cluster, orientation_cluster = ids
         position_cluster = position_cluster if kx else None
         orientation_cluster = orientation_cluster if kq else None
-        with torch.autocast(device.type, dtype=dtype or torch.bfloat16,
-                            enabled=dtype is not None and dtype != torch.float32):
+        with torch.autocast(
+            device.type, dtype=dtype or torch.bfloat16, enabled=dtype is not None and dtype != torch.float32
+        ):
             outputs = model(images, scene, position_cluster, orientation_cluster)
             loss = loss_fn(outputs, pose, scene, position_cluster, orientation_cluster)["total"]
         optimizer.zero_grad(set_to_none=True)
@@ -347,8 +407,16 @@ def train_throughput(preset="tiny", steps: int = 3, batch_size: int = 8, dtype=N
     return steps * batch_size / elapsed
 
 
-def train_study(presets=("tiny", "7scenes"), steps: int = 3, batch_size: int = 8, bf16=None, warmup: int = 1,
-                model_overrides=None, attention_dropouts=(None, 0.0), log=print) -> dict:
+def train_study(
+    presets=("tiny", "7scenes"),
+    steps: int = 3,
+    batch_size: int = 8,
+    bf16=None,
+    warmup: int = 1,
+    model_overrides=None,
+    attention_dropouts=(None, 0.0),
+    log=print,
+) -> dict:
     """Training throughput (images/s, seconds per step) in fp32 and, where supported, bf16
     autocast, per preset and per attention-dropout setting (None: the preset's, i.e. the
     paper's; 0.0: off, which lets the fused attention kernel run in training)."""
@@ -362,10 +430,18 @@ def train_study(presets=("tiny", "7scenes"), steps: int = 3, batch_size: int = 8
             if attention_dropout is not None:
                 overrides["attention_dropout"] = attention_dropout
             fp32 = train_throughput(preset, steps, batch_size, None, warmup, model_overrides=overrides)
-            row = {"preset": str(preset), "attention_dropout": attention_dropout, "crop": config.crop,
-                   "batch_size": batch_size, "steps": steps, "fp32_images_per_s": fp32,
-                   "fp32_step_s": batch_size / fp32, "bf16_images_per_s": None, "bf16_step_s": None,
-                   "bf16_speedup": None}
+            row = {
+                "preset": str(preset),
+                "attention_dropout": attention_dropout,
+                "crop": config.crop,
+                "batch_size": batch_size,
+                "steps": steps,
+                "fp32_images_per_s": fp32,
+                "fp32_step_s": batch_size / fp32,
+                "bf16_images_per_s": None,
+                "bf16_step_s": None,
+                "bf16_speedup": None,
+            }
             if bf16:
                 reduced = train_throughput(preset, steps, batch_size, torch.bfloat16, warmup, model_overrides=overrides)
                 row.update(bf16_images_per_s=reduced, bf16_step_s=batch_size / reduced, bf16_speedup=reduced / fp32)
@@ -377,7 +453,9 @@ def train_study(presets=("tiny", "7scenes"), steps: int = 3, batch_size: int = 8
 
 def run_train(out=None, quick: bool = False, log=print) -> dict:
     """``bench train``: both presets (``quick``: the tiny preset, batch 2, one step), saved as JSON."""
-    settings = {"presets": ("tiny",), "steps": 1, "batch_size": 2, "warmup": 1, "attention_dropouts": (None,)} if quick else {}
+    settings = (
+        {"presets": ("tiny",), "steps": 1, "batch_size": 2, "warmup": 1, "attention_dropouts": (None,)} if quick else {}
+    )
     study = train_study(log=log, **settings)
     study["quick"] = bool(quick)
     if out is not None:
@@ -388,15 +466,21 @@ def run_train(out=None, quick: bool = False, log=print) -> dict:
 def format_train_row(row: dict) -> str:
     dropout = row.get("attention_dropout")
     setting = "attention dropout as preset" if dropout is None else f"attention dropout {dropout:g}"
-    text = (f"{row['preset']:>10}  {row['crop']}px  batch {row['batch_size']}, {setting}: "
-            f"fp32 {row['fp32_images_per_s']:7.2f} images/s ({row['batch_size'] / row['fp32_images_per_s']:.2f} s/step)")
+    text = (
+        f"{row['preset']:>10}  {row['crop']}px  batch {row['batch_size']}, {setting}: "
+        f"fp32 {row['fp32_images_per_s']:7.2f} images/s ({row['batch_size'] / row['fp32_images_per_s']:.2f} s/step)"
+    )
     if row.get("bf16_images_per_s") is not None:
-        text += (f"  bf16 {row['bf16_images_per_s']:7.2f} images/s "
-                 f"({row['batch_size'] / row['bf16_images_per_s']:.2f} s/step, {row['bf16_speedup']:.2f}×)")
+        text += (
+            f"  bf16 {row['bf16_images_per_s']:7.2f} images/s "
+            f"({row['batch_size'] / row['bf16_images_per_s']:.2f} s/step, {row['bf16_speedup']:.2f}×)"
+        )
     return text
 
 
 def format_train(study: dict) -> str:
     """The training study as text, one line per preset."""
-    return "\n".join(["training steps (forward, loss, backward, Adam) on random images"]
-                     + [format_train_row(row) for row in study["rows"]])
+    return "\n".join(
+        ["training steps (forward, loss, backward, Adam) on random images"]
+        + [format_train_row(row) for row in study["rows"]]
+    )

@@ -1,8 +1,8 @@
 """``python -m c2f``: argument parsing only; every command calls one library function.
 
 A :class:`c2f.errors.C2FError` (bad path, bad file, bad option value) is printed as one line
-``c2f: error: ...`` and the exit code is 2, without a traceback. Heavy imports (torch) happen
-inside the commands so that ``--help`` answers at once.
+``c2f: error: ...`` and the exit code is 2, without a traceback. Each subcommand's arguments
+are declared by one ``_add_NAME`` function, next to the ``_NAME`` function that runs it.
 """
 
 from __future__ import annotations
@@ -12,37 +12,150 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+import torch
+
+from c2f import bench
+from c2f.checkpoint import load_file
+from c2f.clustering import fit_centroids, quantisation_error
+from c2f.config import apply_overrides, load_preset
+from c2f.data.cambridge import prepare_cambridge
+from c2f.data.labels import (
+    describe_dropped,
+    describe_outliers,
+    find_pose_outliers,
+    format_scene_summary,
+    read_labels,
+    write_labels,
+)
+from c2f.data.sevenscenes import prepare_7scenes
+from c2f.data.synthetic import render_dataset
+from c2f.demo import run_demo
 from c2f.errors import C2FError
+from c2f.evaluate import evaluate_checkpoint, format_report, predict_images
+from c2f.export import check_onnx, export_onnx
+from c2f.official import convert_official, load_official
+from c2f.predictor import Predictor
+from c2f.study import format_accuracy, run_accuracy
+from c2f.train import train
+
+# ---------------------------------------------------------------------- shared options
+
+
+def _add_inference_options(parser) -> None:
+    parser.add_argument(
+        "--fast", action="store_true", help="fold BatchNorm and use channels-last memory (same results up to ~1e-6)"
+    )
+    parser.add_argument(
+        "--bf16",
+        action="store_true",
+        help="as --fast, with the Transformers in bf16 (for CPUs with AMX/AVX512-BF16 and GPUs)",
+    )
+
+
+def _inference_dtype(args):
+    """--fast / --bf16: the model prepared by c2f.inference in fp32 / bf16; neither: as loaded."""
+    if args.bf16:
+        return torch.bfloat16
+    return torch.float32 if args.fast else None
+
+
+def _add_outlier_option(parser) -> None:
+    parser.add_argument(
+        "--drop-outliers",
+        action="store_true",
+        help="drop rows whose position lies far outside their scene (default: such rows are an error)",
+    )
+
+
+def _add_set_option(parser, help_text: str) -> None:
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help=help_text)
+
+
+# ---------------------------------------------------------------------- data
+
+
+def _add_synth(commands) -> None:
+    synth = commands.add_parser(
+        "synth",
+        help="render the synthetic multi-scene data set (7-Scenes layout)",
+        description="Render posed images of several synthetic scenes in the 7-Scenes layout, "
+        "with train.csv / test.csv labels.",
+    )
+    synth.add_argument("--preset", default="tiny", help="size preset: tiny, small or bench (default tiny)")
+    synth.add_argument("--out", required=True, type=Path, help="output folder")
+    synth.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives byte-identical files")
+    synth.add_argument("--scenes", type=int, help="number of scenes (default: the preset's)")
+    synth.add_argument("--sequences", type=int, help="sequences per scene (default: the preset's)")
+    synth.add_argument("--frames", type=int, help="frames per sequence (default: the preset's)")
+    synth.add_argument("--width", type=int, help="image width in pixels")
+    synth.add_argument("--height", type=int, help="image height in pixels")
+    synth.add_argument(
+        "--frame-stride", type=int, help="keep every N-th pose of a longer walk (default: the preset's; tiny uses 5)"
+    )
+    synth.add_argument("--no-photometric", action="store_true", help="turn off exposure changes, noise and vignetting")
+    synth.add_argument("--quiet", action="store_true", help="no progress bar")
+    synth.set_defaults(run=_synth)
 
 
 def _synth(args) -> None:
-    from c2f.data.synthetic import render_dataset
-
-    out = render_dataset(args.out, preset=args.preset, seed=args.seed, num_scenes=args.scenes,
-                         sequences=args.sequences, frames=args.frames, width=args.width,
-                         height=args.height, photometric=False if args.no_photometric else None,
-                         progress=not args.quiet, frame_stride=args.frame_stride)
+    out = render_dataset(
+        args.out,
+        preset=args.preset,
+        seed=args.seed,
+        num_scenes=args.scenes,
+        sequences=args.sequences,
+        frames=args.frames,
+        width=args.width,
+        height=args.height,
+        photometric=False if args.no_photometric else None,
+        progress=not args.quiet,
+        frame_stride=args.frame_stride,
+    )
     print(f"rendered {args.preset} (seed {args.seed}) into {out}; labels: {out / 'train.csv'}, {out / 'test.csv'}")
 
 
-def _prepare(args) -> None:
-    from c2f.data.labels import write_labels
+def _add_prepare(commands) -> None:
+    prepare = commands.add_parser(
+        "prepare",
+        help="raw 7-Scenes or Cambridge Landmarks folder -> labels CSV",
+        description="Write the authors' labels CSV (scene,split,seq,img_path,t1..t3,q1..q4) "
+        "from a raw data set folder.",
+    )
+    prepare.add_argument("dataset", choices=["7scenes", "cambridge"], help="layout of ROOT")
+    prepare.add_argument("root", type=Path, help="the data set folder (one sub-folder per scene)")
+    prepare.add_argument("--out", required=True, type=Path, help="labels CSV to write")
+    prepare.add_argument("--scenes", nargs="+", help="only these scenes (default: every scene folder)")
+    prepare.set_defaults(run=_prepare)
 
-    if args.dataset == "7scenes":
-        from c2f.data.sevenscenes import prepare_7scenes as prepare
-    else:
-        from c2f.data.cambridge import prepare_cambridge as prepare
+
+def _prepare(args) -> None:
+    prepare = prepare_7scenes if args.dataset == "7scenes" else prepare_cambridge
     labels = prepare(args.root, scenes=args.scenes)
     write_labels(labels, args.out)
     counts = {split: labels.split.count(split) for split in sorted(set(labels.split))}
-    print(f"wrote {len(labels)} rows ({', '.join(f'{n} {s}' for s, n in counts.items())}) "
-          f"for {len(labels.scene_names)} scene(s) {', '.join(labels.scene_names)} to {args.out}")
+    print(
+        f"wrote {len(labels)} rows ({', '.join(f'{n} {s}' for s, n in counts.items())}) "
+        f"for {len(labels.scene_names)} scene(s) {', '.join(labels.scene_names)} to {args.out}"
+    )
+
+
+def _add_cluster(commands) -> None:
+    cluster = commands.add_parser(
+        "cluster",
+        help="per-scene k-means centroids of the training rows",
+        description="Fit one k-means per scene on the training positions (Kx clusters) "
+        "and hemisphere-aligned orientations (Kq clusters).",
+    )
+    cluster.add_argument("labels", type=Path, help="labels CSV (only its 'train' rows are used)")
+    cluster.add_argument("--kx", type=int, required=True, help="position clusters per scene")
+    cluster.add_argument("--kq", type=int, required=True, help="orientation clusters per scene")
+    cluster.add_argument("--out", required=True, type=Path, help="centroids file, .json or .npz")
+    _add_outlier_option(cluster)
+    cluster.set_defaults(run=_cluster)
 
 
 def _cluster(args) -> None:
-    from c2f.clustering import fit_centroids, quantisation_error
-    from c2f.data.labels import describe_dropped, read_labels
-
     labels = read_labels(args.labels, outliers="drop" if args.drop_outliers else "error")
     if labels.dropped_outliers:
         print(describe_dropped(labels))
@@ -50,98 +163,30 @@ def _cluster(args) -> None:
     centroids.save(args.out)
     print(f"{len(centroids.scene_names)} scene(s), Kx={args.kx}, Kq={args.kq}: centroids written to {args.out}")
     if args.kx and args.kq:
-        import numpy as np
-
-        train = labels.select(split="train")
-        position, orientation = quantisation_error(train, centroids)
-        scene_ids = train.scene_ids(centroids.scene_names)
+        train_rows = labels.select(split="train")
+        position, orientation = quantisation_error(train_rows, centroids)
+        scene_ids = train_rows.scene_ids(centroids.scene_names)
         print(f"{'scene':<24}{'rows':>7}{'median m to centroid':>24}{'median deg':>12}")
         for s, name in enumerate(centroids.scene_names):
             rows = scene_ids == s
-            print(f"{name:<24}{int(rows.sum()):>7}{np.median(position[rows]):>24.3f}{np.median(orientation[rows]):>12.2f}")
+            print(
+                f"{name:<24}{int(rows.sum()):>7}{np.median(position[rows]):>24.3f}{np.median(orientation[rows]):>12.2f}"
+            )
 
 
-def _convert_official(args) -> None:
-    from c2f.official import convert_official, load_official
-
-    centroids = None
-    if args.labels:
-        from c2f.clustering import fit_centroids
-        from c2f.data.labels import read_labels
-
-        config = load_official(args.checkpoint).config
-        kx = config.position_clusters if args.kx is None else args.kx
-        kq = config.orientation_clusters if args.kq is None else args.kq
-        if (kx, kq) != (config.position_clusters, config.orientation_clusters):
-            raise C2FError(f"{args.checkpoint}: the checkpoint has Kx={config.position_clusters}, "
-                           f"Kq={config.orientation_clusters}; --kx {kx} --kq {kq} do not fit it")
-        labels = read_labels(args.labels)
-        if set(labels.split) - {"train"}:
-            print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
-        centroids = fit_centroids(labels, kx, kq)
-        if len(centroids.scene_names) != config.num_scenes:
-            raise C2FError(f"{args.labels}: {len(centroids.scene_names)} scene(s) in the training labels, "
-                           f"the checkpoint has {config.num_scenes}")
-    elif args.kx is not None or args.kq is not None:
-        raise C2FError("--kx / --kq need --labels (the training labels the centroids are fitted on)")
-    out = convert_official(args.checkpoint, args.out, centroids=centroids)
-    note = "" if centroids is not None else " (no centroids: pass --labels for a c2f checkpoint)"
-    print(f"wrote {out}{note}")
-
-
-def _train(args) -> None:
-    from c2f.train import apply_overrides, load_preset, train
-
-    config = apply_overrides(load_preset(args.preset), args.set)
-    if args.no_progress:
-        config.progress = False
-    if args.drop_outliers:
-        config.drop_outliers = True
-    checkpoint = train(config, args.data, args.labels, args.out, val_labels_path=args.val, resume=args.resume)
-    print(f"checkpoint: {checkpoint}; metrics: {args.out / 'metrics.jsonl'}")
-
-
-def _inference_dtype(args):
-    """--fast / --bf16: the model prepared by c2f.inference in fp32 / bf16; neither: as loaded."""
-    import torch
-
-    if args.bf16:
-        return torch.bfloat16
-    return torch.float32 if args.fast else None
-
-
-def _add_inference_options(parser) -> None:
-    parser.add_argument("--fast", action="store_true",
-                        help="fold BatchNorm and use channels-last memory (same results up to ~1e-6)")
-    parser.add_argument("--bf16", action="store_true",
-                        help="as --fast, with the Transformers in bf16 (for CPUs with AMX/AVX512-BF16 and GPUs)")
-
-
-def _add_outlier_option(parser) -> None:
-    parser.add_argument("--drop-outliers", action="store_true",
-                        help="drop rows whose position lies far outside their scene (default: such rows are an error)")
-
-
-def _evaluate(args) -> None:
-    from c2f.data.labels import describe_dropped, read_labels
-    from c2f.evaluate import evaluate_checkpoint, format_report
-
-    labels = args.labels
-    if args.drop_outliers:
-        labels = read_labels(args.labels, outliers="drop")
-        if labels.dropped_outliers:
-            print(describe_dropped(labels))
-    report = evaluate_checkpoint(args.checkpoint, args.data, labels, args.out, batch_size=args.batch_size,
-                                 split=args.split, progress=not args.no_progress, dtype=_inference_dtype(args),
-                                 protocol=args.protocol)
-    print(format_report(report))
-    if args.out:
-        print(f"report: {args.out}; per-image predictions: {args.out.with_suffix('.predictions.csv')}")
+def _add_inspect(commands) -> None:
+    inspect = commands.add_parser(
+        "inspect",
+        help="per-scene summary of labels files, and their checks",
+        description="Print rows per split, position extent, raw quaternion norms and "
+        "w < 0 counts per scene, then the checks of reading (pose outliers "
+        "included). A bad file exits with code 2.",
+    )
+    inspect.add_argument("labels", nargs="+", type=Path, help="labels CSV file(s)")
+    inspect.set_defaults(run=_inspect)
 
 
 def _inspect(args) -> None:
-    from c2f.data.labels import describe_outliers, find_pose_outliers, format_scene_summary, read_labels
-
     errors = []
     for path in args.labels:
         try:
@@ -155,8 +200,10 @@ def _inspect(args) -> None:
         if outliers:
             print(f"{len(outliers)} pose outlier(s):")
             for o in outliers:
-                print(f"  line {o.line}  {o.scene}  {o.img_path}  {o.distance:.4g} m from the scene's median "
-                      f"position (threshold {o.threshold:.1f} m)")
+                print(
+                    f"  line {o.line}  {o.scene}  {o.img_path}  {o.distance:.4g} m from the scene's median "
+                    f"position (threshold {o.threshold:.1f} m)"
+                )
             errors.append(describe_outliers(labels.source, outliers))
         else:
             print("no pose outliers")
@@ -167,33 +214,226 @@ def _inspect(args) -> None:
         raise C2FError(f"{len(errors)} of {len(args.labels)} labels files are bad: " + " | ".join(errors))
 
 
-def _predict(args) -> None:
-    from c2f.evaluate import predict_images
+# ---------------------------------------------------------------------- models
 
+
+def _add_convert_official(commands) -> None:
+    convert = commands.add_parser(
+        "convert-official",
+        help="the authors' checkpoint -> a c2f checkpoint",
+        description="Convert an authors' MS-Transformer or c2f state dict into our "
+        "checkpoint format; centroids come from training labels when given.",
+    )
+    convert.add_argument("checkpoint", type=Path, help="the authors' .pth file")
+    convert.add_argument("--out", required=True, type=Path, help="our checkpoint to write")
+    convert.add_argument("--labels", type=Path, help="training labels to fit centroids on (never test labels)")
+    convert.add_argument("--kx", type=int, default=None, help="position clusters (default: the checkpoint's)")
+    convert.add_argument("--kq", type=int, default=None, help="orientation clusters (default: the checkpoint's)")
+    convert.set_defaults(run=_convert_official)
+
+
+def _convert_official(args) -> None:
+    centroids = None
+    weights = load_file(args.checkpoint, "checkpoint")  # read once, for the check and the conversion
+    if args.labels:
+        config = load_official(weights, source=args.checkpoint).config
+        kx = config.position_clusters if args.kx is None else args.kx
+        kq = config.orientation_clusters if args.kq is None else args.kq
+        if (kx, kq) != (config.position_clusters, config.orientation_clusters):
+            raise C2FError(
+                f"{args.checkpoint}: the checkpoint has Kx={config.position_clusters}, "
+                f"Kq={config.orientation_clusters}; --kx {kx} --kq {kq} do not fit it"
+            )
+        labels = read_labels(args.labels)
+        if set(labels.split) - {"train"}:
+            print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
+        centroids = fit_centroids(labels, kx, kq)
+        if len(centroids.scene_names) != config.num_scenes:
+            raise C2FError(
+                f"{args.labels}: {len(centroids.scene_names)} scene(s) in the training labels, "
+                f"the checkpoint has {config.num_scenes}"
+            )
+    elif args.kx is not None or args.kq is not None:
+        raise C2FError("--kx / --kq need --labels (the training labels the centroids are fitted on)")
+    out = convert_official(weights, args.out, centroids=centroids, source=args.checkpoint)
+    note = "" if centroids is not None else " (no centroids: pass --labels for a c2f checkpoint)"
+    print(f"wrote {out}{note}")
+
+
+def _add_train(commands) -> None:
+    train_parser = commands.add_parser(
+        "train",
+        help="train a model from a preset",
+        description="Train c2f-MS-Transformer (or MS-Transformer with Kx=Kq=0) on the 'train' rows of a labels "
+        "file. Centroids are fitted on those rows and stored in the checkpoint. Runs under torchrun "
+        "for several processes.",
+    )
+    train_parser.add_argument(
+        "--preset", default="tiny", help="tiny, 7scenes, cambridge, all, or a JSON file (default tiny)"
+    )
+    train_parser.add_argument(
+        "--data", required=True, type=Path, help="data root: image paths in the labels are relative to it"
+    )
+    train_parser.add_argument("--labels", required=True, type=Path, help="labels CSV; its 'train' rows are used")
+    train_parser.add_argument(
+        "--val", type=Path, help="labels CSV for periodic validation (see --set validate_every=N)"
+    )
+    train_parser.add_argument("--out", required=True, type=Path, help="run folder: last.pt, metrics.jsonl, config.json")
+    _add_set_option(train_parser, "override a setting, e.g. --set epochs=5 --set model.d_model=128 (repeatable)")
+    train_parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    train_parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_outlier_option(train_parser)
+    train_parser.set_defaults(run=_train)
+
+
+def _train(args) -> None:
+    config = apply_overrides(load_preset(args.preset), args.set)
+    if args.no_progress:
+        config.progress = False
+    if args.drop_outliers:
+        config.drop_outliers = True
+    checkpoint = train(config, args.data, args.labels, args.out, val_labels_path=args.val, resume=args.resume)
+    print(f"checkpoint: {checkpoint}; metrics: {args.out / 'metrics.jsonl'}")
+
+
+def _add_evaluate(commands) -> None:
+    evaluate = commands.add_parser(
+        "evaluate",
+        help="per-scene median errors of a checkpoint",
+        description="Evaluate a checkpoint on a labels file. By default the model sees only "
+        "the images (it picks the scene and the clusters itself); --protocol "
+        "authors measures as the paper's c2f numbers were measured.",
+    )
+    evaluate.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint (last.pt or converted)")
+    evaluate.add_argument("--data", required=True, type=Path, help="data root")
+    evaluate.add_argument("--labels", required=True, type=Path, help="labels CSV to evaluate (all rows unless --split)")
+    evaluate.add_argument("--split", choices=["train", "val", "test"], help="only rows of this split")
+    evaluate.add_argument("--out", type=Path, help="REPORT.json to write (per-image predictions go beside it)")
+    evaluate.add_argument("--batch-size", type=int, default=32, help="images per forward pass (default 32)")
+    evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    evaluate.add_argument(
+        "--protocol",
+        choices=("ours", "authors"),
+        default="ours",
+        help="ours (default): the image alone; authors: as the authors' test code, the true scene's "
+        "centroids and the true pose's cluster (how the paper's c2f numbers were measured)",
+    )
+    _add_inference_options(evaluate)
+    _add_outlier_option(evaluate)
+    evaluate.set_defaults(run=_evaluate)
+
+
+def _evaluate(args) -> None:
+    labels = args.labels
+    if args.drop_outliers:
+        labels = read_labels(args.labels, outliers="drop")
+        if labels.dropped_outliers:
+            print(describe_dropped(labels))
+    report = evaluate_checkpoint(
+        args.checkpoint,
+        args.data,
+        labels,
+        args.out,
+        batch_size=args.batch_size,
+        split=args.split,
+        progress=not args.no_progress,
+        dtype=_inference_dtype(args),
+        protocol=args.protocol,
+    )
+    print(format_report(report))
+    if args.out:
+        print(f"report: {args.out}; per-image predictions: {args.out.with_suffix('.predictions.csv')}")
+
+
+def _add_predict(commands) -> None:
+    predict = commands.add_parser(
+        "predict",
+        help="scene and pose of image files",
+        description="Print one JSON line per image: image, scene, t [x, y, z], q [w, x, y, z].",
+    )
+    predict.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
+    predict.add_argument("images", nargs="+", type=Path, help="image files")
+    _add_inference_options(predict)
+    predict.set_defaults(run=_predict)
+
+
+def _predict(args) -> None:
     for result in predict_images(args.checkpoint, args.images, dtype=_inference_dtype(args)):
         print(json.dumps(result))
 
 
-def _demo(args) -> None:
-    from c2f.demo import run_demo
+def _add_export(commands) -> None:
+    export = commands.add_parser(
+        "export",
+        help="export a checkpoint to ONNX and check it with onnxruntime",
+        description="Export the inference model (pose, scene, log-probabilities) to ONNX "
+        "with a dynamic batch size and compare onnxruntime with PyTorch.",
+    )
+    export.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
+    export.add_argument("--onnx", required=True, type=Path, help="ONNX file to write")
+    export.add_argument("--image-size", type=int, help="square input side (default: the checkpoint's crop)")
+    export.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    export.set_defaults(run=_export)
 
+
+def _export(args) -> None:
+    predictor = Predictor.from_checkpoint(args.checkpoint)
+    path = export_onnx(predictor, args.onnx, image_size=args.image_size, opset=args.opset)
+    size = args.image_size or predictor.transform.crop
+    difference = check_onnx(predictor.model, path, torch.randn(2, 3, size, size))
+    print(f"wrote {path}; onnxruntime vs PyTorch on random images: max pose difference {difference:.2e}")
+
+
+# ---------------------------------------------------------------------- demo and benchmarks
+
+
+def _add_demo(commands) -> None:
+    demo = commands.add_parser(
+        "demo",
+        help="render, train, evaluate and plot on the tiny synthetic scenes",
+        description="The whole method in a few CPU minutes: render the tiny synthetic scenes, "
+        "train the tiny preset, evaluate on held-out sequences, write figures.",
+    )
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
+    demo.add_argument("--seed", type=int, default=0, help="seed of the data and of training")
+    _add_set_option(demo, "override a tiny-preset setting")
+    demo.set_defaults(run=_demo)
+
+
+def _demo(args) -> None:
     run_demo(args.out, overrides=args.set, seed=args.seed)
 
 
+def _add_bench(commands) -> None:
+    parser = commands.add_parser(
+        "bench",
+        help="benchmarks: latency vs scenes, training throughput, accuracy study",
+        description="Print (and optionally save) measured numbers; nothing is asserted. "
+        "Time with fewer threads than free cores on a shared machine.",
+    )
+    parser.add_argument(
+        "study",
+        choices=["latency", "train", "accuracy"],
+        help="latency: the paper's scalability table; train: images/s at batch 8, fp32 and bf16; "
+        "accuracy: c2f (K = 1, 2, 4, 8) vs MS-Transformer vs per-scene APRs vs image retrieval "
+        "on the synthetic bench scenes (about 45 min on 2 CPU cores; --quick: seconds)",
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=1, help="accuracy: seeds 0 … N-1, with the spread over seeds (default 1)"
+    )
+    parser.add_argument("--out", type=Path, help="JSON file for the numbers")
+    parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    parser.set_defaults(run=_bench)
+
 
 def _bench(args) -> None:
-    import torch
-
-    from c2f import bench
-
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.study == "latency":
         study = bench.run_latency(out=args.out, quick=args.quick, threads=args.threads, log=None)
         print(bench.format_latency(study))
     elif args.study == "accuracy":
-        from c2f.study import format_accuracy, run_accuracy
-
         study = run_accuracy(out=args.out, quick=args.quick, repeats=args.repeats, log=print)
         print(format_accuracy(study))
     else:
@@ -203,149 +443,30 @@ def _bench(args) -> None:
         print(f"written to {args.out}")
 
 
-def _export(args) -> None:
-    import torch
+# ---------------------------------------------------------------------- entry point
 
-    from c2f.export import check_onnx, export_onnx
-    from c2f.model import load_checkpoint_model
-
-    path = export_onnx(args.checkpoint, args.onnx, image_size=args.image_size, opset=args.opset)
-    model, checkpoint = load_checkpoint_model(args.checkpoint)
-    size = args.image_size or checkpoint["config"].get("crop", 224)
-    difference = check_onnx(model, path, torch.randn(2, 3, size, size))
-    print(f"wrote {path}; onnxruntime vs PyTorch on random images: max pose difference {difference:.2e}")
+SUBCOMMANDS = (
+    _add_synth,
+    _add_prepare,
+    _add_cluster,
+    _add_convert_official,
+    _add_train,
+    _add_evaluate,
+    _add_inspect,
+    _add_predict,
+    _add_demo,
+    _add_bench,
+    _add_export,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m c2f",
-        description="c2f-MS-Transformer: coarse-to-fine multi-scene absolute pose regression.")
+        prog="python -m c2f", description="c2f-MS-Transformer: coarse-to-fine multi-scene absolute pose regression."
+    )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-
-    synth = commands.add_parser("synth", help="render the synthetic multi-scene data set (7-Scenes layout)",
-                                description="Render posed images of several synthetic scenes in the 7-Scenes layout, "
-                                            "with train.csv / test.csv labels.")
-    synth.add_argument("--preset", default="tiny", help="size preset: tiny, small or bench (default tiny)")
-    synth.add_argument("--out", required=True, type=Path, help="output folder")
-    synth.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives byte-identical files")
-    synth.add_argument("--scenes", type=int, help="number of scenes (default: the preset's)")
-    synth.add_argument("--sequences", type=int, help="sequences per scene (default: the preset's)")
-    synth.add_argument("--frames", type=int, help="frames per sequence (default: the preset's)")
-    synth.add_argument("--width", type=int, help="image width in pixels")
-    synth.add_argument("--height", type=int, help="image height in pixels")
-    synth.add_argument("--frame-stride", type=int,
-                       help="keep every N-th pose of a longer walk (default: the preset's; tiny uses 5)")
-    synth.add_argument("--no-photometric", action="store_true", help="turn off exposure changes, noise and vignetting")
-    synth.add_argument("--quiet", action="store_true", help="no progress bar")
-    synth.set_defaults(run=_synth)
-
-    prepare = commands.add_parser("prepare", help="raw 7-Scenes or Cambridge Landmarks folder -> labels CSV",
-                                  description="Write the authors' labels CSV (scene,split,seq,img_path,t1..t3,q1..q4) "
-                                              "from a raw data set folder.")
-    prepare.add_argument("dataset", choices=["7scenes", "cambridge"], help="layout of ROOT")
-    prepare.add_argument("root", type=Path, help="the data set folder (one sub-folder per scene)")
-    prepare.add_argument("--out", required=True, type=Path, help="labels CSV to write")
-    prepare.add_argument("--scenes", nargs="+", help="only these scenes (default: every scene folder)")
-    prepare.set_defaults(run=_prepare)
-
-    cluster = commands.add_parser("cluster", help="per-scene k-means centroids of the training rows",
-                                  description="Fit one k-means per scene on the training positions (Kx clusters) "
-                                              "and hemisphere-aligned orientations (Kq clusters).")
-    cluster.add_argument("labels", type=Path, help="labels CSV (only its 'train' rows are used)")
-    cluster.add_argument("--kx", type=int, required=True, help="position clusters per scene")
-    cluster.add_argument("--kq", type=int, required=True, help="orientation clusters per scene")
-    cluster.add_argument("--out", required=True, type=Path, help="centroids file, .json or .npz")
-    _add_outlier_option(cluster)
-    cluster.set_defaults(run=_cluster)
-
-    convert = commands.add_parser("convert-official", help="the authors' checkpoint -> a c2f checkpoint",
-                                  description="Convert an authors' MS-Transformer or c2f state dict into our "
-                                              "checkpoint format; centroids come from training labels when given.")
-    convert.add_argument("checkpoint", type=Path, help="the authors' .pth file")
-    convert.add_argument("--out", required=True, type=Path, help="our checkpoint to write")
-    convert.add_argument("--labels", type=Path, help="training labels to fit centroids on (never test labels)")
-    convert.add_argument("--kx", type=int, default=None, help="position clusters (default: the checkpoint's)")
-    convert.add_argument("--kq", type=int, default=None, help="orientation clusters (default: the checkpoint's)")
-    convert.set_defaults(run=_convert_official)
-
-    train = commands.add_parser("train", help="train a model from a preset",
-                                description="Train c2f-MS-Transformer (or MS-Transformer with Kx=Kq=0) on the 'train' "
-                                            "rows of a labels file. Centroids are fitted on those rows and stored in "
-                                            "the checkpoint. Runs under torchrun for several processes.")
-    train.add_argument("--preset", default="tiny", help="tiny, 7scenes, cambridge, all, or a JSON file (default tiny)")
-    train.add_argument("--data", required=True, type=Path, help="data root: image paths in the labels are relative to it")
-    train.add_argument("--labels", required=True, type=Path, help="labels CSV; its 'train' rows are used")
-    train.add_argument("--val", type=Path, help="labels CSV for periodic validation (see --set validate_every=N)")
-    train.add_argument("--out", required=True, type=Path, help="run folder: last.pt, metrics.jsonl, config.json")
-    train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                       help="override a setting, e.g. --set epochs=5 --set model.d_model=128 (repeatable)")
-    train.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
-    train.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _add_outlier_option(train)
-    train.set_defaults(run=_train)
-
-    evaluate = commands.add_parser("evaluate", help="per-scene median errors of a checkpoint",
-                                   description="Evaluate a checkpoint on a labels file. By default the model sees only "
-                                               "the images (it picks the scene and the clusters itself); --protocol "
-                                               "authors measures as the paper's c2f numbers were measured.")
-    evaluate.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint (last.pt or converted)")
-    evaluate.add_argument("--data", required=True, type=Path, help="data root")
-    evaluate.add_argument("--labels", required=True, type=Path, help="labels CSV to evaluate (all rows unless --split)")
-    evaluate.add_argument("--split", choices=["train", "val", "test"], help="only rows of this split")
-    evaluate.add_argument("--out", type=Path, help="REPORT.json to write (per-image predictions go beside it)")
-    evaluate.add_argument("--batch-size", type=int, default=32, help="images per forward pass (default 32)")
-    evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
-    evaluate.add_argument("--protocol", choices=("ours", "authors"), default="ours",
-                          help="ours (default): the image alone; authors: as the authors' test code, the true scene's "
-                               "centroids and the true pose's cluster (how the paper's c2f numbers were measured)")
-    _add_inference_options(evaluate)
-    _add_outlier_option(evaluate)
-    evaluate.set_defaults(run=_evaluate)
-
-    inspect = commands.add_parser("inspect", help="per-scene summary of labels files, and their checks",
-                                  description="Print rows per split, position extent, raw quaternion norms and "
-                                              "w < 0 counts per scene, then the checks of reading (pose outliers "
-                                              "included). A bad file exits with code 2.")
-    inspect.add_argument("labels", nargs="+", type=Path, help="labels CSV file(s)")
-    inspect.set_defaults(run=_inspect)
-
-    predict = commands.add_parser("predict", help="scene and pose of image files",
-                                  description="Print one JSON line per image: image, scene, t [x, y, z], q [w, x, y, z].")
-    predict.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
-    predict.add_argument("images", nargs="+", type=Path, help="image files")
-    _add_inference_options(predict)
-    predict.set_defaults(run=_predict)
-
-    demo = commands.add_parser("demo", help="render, train, evaluate and plot on the tiny synthetic scenes",
-                               description="The whole method in a few CPU minutes: render the tiny synthetic scenes, "
-                                           "train the tiny preset, evaluate on held-out sequences, write figures.")
-    demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
-    demo.add_argument("--seed", type=int, default=0, help="seed of the data and of training")
-    demo.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a tiny-preset setting")
-    demo.set_defaults(run=_demo)
-
-    bench = commands.add_parser("bench", help="benchmarks: latency vs scenes, training throughput, accuracy study",
-                                description="Print (and optionally save) measured numbers; nothing is asserted. "
-                                            "Time with fewer threads than free cores on a shared machine.")
-    bench.add_argument("study", choices=["latency", "train", "accuracy"],
-                       help="latency: the paper's scalability table; train: images/s at batch 8, fp32 and bf16; "
-                            "accuracy: c2f (K = 1, 2, 4, 8) vs MS-Transformer vs per-scene APRs vs image retrieval "
-                            "on the synthetic bench scenes (about 45 min on 2 CPU cores; --quick: seconds)")
-    bench.add_argument("--repeats", type=int, default=1,
-                       help="accuracy: seeds 0 … N-1, with the spread over seeds (default 1)")
-    bench.add_argument("--out", type=Path, help="JSON file for the numbers")
-    bench.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
-    bench.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
-    bench.set_defaults(run=_bench)
-
-    export = commands.add_parser("export", help="export a checkpoint to ONNX and check it with onnxruntime",
-                                 description="Export the inference model (pose, scene, log-probabilities) to ONNX "
-                                             "with a dynamic batch size and compare onnxruntime with PyTorch.")
-    export.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
-    export.add_argument("--onnx", required=True, type=Path, help="ONNX file to write")
-    export.add_argument("--image-size", type=int, help="square input side (default: the checkpoint's crop)")
-    export.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
-    export.set_defaults(run=_export)
+    for add in SUBCOMMANDS:
+        add(commands)
     return parser
 
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from c2f.data.labels import Labels
 from c2f.errors import C2FError
+from c2f.files import write_json
 from c2f.geometry import (
     align_hemisphere,
     align_to,
@@ -75,11 +76,14 @@ class Centroids:
         return self.orientation.shape[1]
 
     def to_dict(self) -> dict:
-        return {"scene_names": self.scene_names, "position": self.position.tolist(),
-                "orientation": self.orientation.tolist()}
+        return {
+            "scene_names": self.scene_names,
+            "position": self.position.tolist(),
+            "orientation": self.orientation.tolist(),
+        }
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "<centroids>") -> "Centroids":
+    def from_dict(cls, data: dict, source: str = "<centroids>") -> Centroids:
         try:
             scenes = list(data["scene_names"])
             position = np.asarray(data["position"], dtype=np.float64)
@@ -97,16 +101,15 @@ class Centroids:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix == ".npz":
-            np.savez(path, scene_names=np.array(self.scene_names), position=self.position,
-                     orientation=self.orientation)
+            np.savez(path, scene_names=np.array(self.scene_names), position=self.position, orientation=self.orientation)
         elif path.suffix == ".json":
-            path.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+            write_json(path, self.to_dict())
         else:
             raise C2FError(f"{path}: centroids are saved as .json or .npz, not '{path.suffix}'")
         return path
 
     @classmethod
-    def load(cls, path) -> "Centroids":
+    def load(cls, path) -> Centroids:
         path = Path(path)
         if not path.is_file():
             raise C2FError(f"{path}: centroids file not found")
@@ -129,8 +132,9 @@ def _kmeans(points: np.ndarray, clusters: int) -> np.ndarray:
     return KMeans(n_clusters=clusters, random_state=RANDOM_STATE, n_init=N_INIT).fit(points).cluster_centers_
 
 
-def fit_centroids(labels: Labels, position_clusters: int, orientation_clusters: int,
-                  scene_names: list[str] | None = None) -> Centroids:
+def fit_centroids(
+    labels: Labels, position_clusters: int, orientation_clusters: int, scene_names: list[str] | None = None
+) -> Centroids:
     """One k-means per scene on the training rows of ``labels`` (rows of other splits are ignored).
 
     ``scene_names`` fixes the scene order (default: the sorted names in ``labels``); every one of
@@ -151,9 +155,11 @@ def fit_centroids(labels: Labels, position_clusters: int, orientation_clusters: 
         count = int(rows.sum())
         needed = max(position_clusters, orientation_clusters)
         if count < needed:
-            raise C2FError(f"{labels.source}: scene '{name}' has {count} training row(s), "
-                           f"fewer than the {needed} clusters asked for (Kx={position_clusters}, "
-                           f"Kq={orientation_clusters})")
+            raise C2FError(
+                f"{labels.source}: scene '{name}' has {count} training row(s), "
+                f"fewer than the {needed} clusters asked for (Kx={position_clusters}, "
+                f"Kq={orientation_clusters})"
+            )
         if position_clusters:
             positions[s] = _kmeans(train.position[rows], position_clusters)
         if orientation_clusters:
@@ -184,8 +190,9 @@ def assign_clusters(labels: Labels, centroids: Centroids) -> tuple[np.ndarray, n
     return position_ids.astype(np.int64), orientation_ids.astype(np.int64)
 
 
-def orientation_targets(labels: Labels, centroids: Centroids | None = None,
-                        orientation_ids: np.ndarray | None = None) -> np.ndarray:
+def orientation_targets(
+    labels: Labels, centroids: Centroids | None = None, orientation_ids: np.ndarray | None = None
+) -> np.ndarray:
     """The quaternion of each row as training compares it with the prediction (N×4, unit).
 
     The orientation head predicts ``c_q + Δq`` and the loss measures ``||q − (c_q + Δq)||``,
@@ -202,6 +209,29 @@ def orientation_targets(labels: Labels, centroids: Centroids | None = None,
         orientation_ids = assign_clusters(labels, centroids)[1]
     scene_ids = labels.scene_ids(centroids.scene_names)
     return align_to(labels.orientation, centroids.orientation[scene_ids, orientation_ids])
+
+
+@dataclass
+class ClusterTargets:
+    """Per row of a labels table, what training needs of the centroids: the nearest position and
+    orientation cluster of the row's scene, and the quaternion as the loss compares it
+    (:func:`orientation_targets`). ``scene_names`` is the centroids' scene order."""
+
+    scene_names: list[str]
+    position_cluster: np.ndarray  # (N,) int64
+    orientation_cluster: np.ndarray  # (N,) int64
+    orientation: np.ndarray  # (N, 4) unit quaternions
+
+    def __len__(self) -> int:
+        return len(self.position_cluster)
+
+
+def cluster_targets(labels: Labels, centroids: Centroids) -> ClusterTargets:
+    """:class:`ClusterTargets` of every row of ``labels`` under ``centroids``."""
+    position_ids, orientation_ids = assign_clusters(labels, centroids)
+    return ClusterTargets(
+        centroids.scene_names, position_ids, orientation_ids, orientation_targets(labels, centroids, orientation_ids)
+    )
 
 
 def quantisation_error(labels: Labels, centroids: Centroids) -> tuple[np.ndarray, np.ndarray]:

@@ -11,13 +11,16 @@ import json
 import time
 from pathlib import Path
 
+from c2f.config import apply_overrides, load_preset
+from c2f.data.labels import read_labels
+from c2f.data.synthetic import ensure_rendered
 from c2f.errors import C2FError
+from c2f.evaluate import evaluate_checkpoint, format_report
+from c2f.train import read_metrics, train
+from c2f.viz import error_cdf_figure, loss_curves_figure, trajectories_figure
 
 
 def run_demo(out_dir="runs/demo", overrides: list[str] | None = None, seed: int = 0, log=print) -> dict:
-    from c2f.data.synthetic import ensure_rendered
-    from c2f.evaluate import evaluate_checkpoint, format_report
-    from c2f.train import apply_overrides, load_preset, read_metrics, train
 
     out_dir = Path(out_dir)
     if (out_dir / "last.pt").exists():
@@ -46,12 +49,9 @@ def write_figures(out_dir: Path, report_path: Path, metrics: list[dict]) -> list
 
     import numpy as np
 
-    from c2f.data.labels import read_labels
-    from c2f.viz import error_cdf_figure, loss_curves_figure, trajectories_figure
-
     report = json.loads(Path(report_path).read_text())
     labels = read_labels(report["labels"])
-    truth = {path: position for path, position in zip(labels.img_path, labels.position)}
+    truth = {path: position for path, position in zip(labels.img_path, labels.position, strict=True)}
     by_scene: dict = {}
     with open(Path(report_path).with_suffix(".predictions.csv"), newline="") as handle:
         for row in csv.DictReader(handle):
@@ -62,8 +62,9 @@ def write_figures(out_dir: Path, report_path: Path, metrics: list[dict]) -> list
             entry[3].append(float(row["orientation_error_deg"]))
     paths = []
     figures = {
-        "trajectories.png": trajectories_figure({s: (np.array(v[0]), np.array(v[1])) for s, v in by_scene.items()},
-                                                report["scene_names"]),
+        "trajectories.png": trajectories_figure(
+            {s: (np.array(v[0]), np.array(v[1])) for s, v in by_scene.items()}, report["scene_names"]
+        ),
         "error_cdf.png": error_cdf_figure({s: (v[2], v[3]) for s, v in by_scene.items()}),
         "loss_curves.png": loss_curves_figure(metrics),
     }

@@ -26,12 +26,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
-from c2f.clustering import Centroids
+from c2f.clustering import Centroids, cluster_targets
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError
 from c2f.geometry import orientation_error_deg, position_error
+from c2f.predictor import Predictor, unit_quaternion_pose
 
 RECALL_THRESHOLDS = ((0.05, 5.0), (0.10, 10.0), (0.25, 2.0), (0.50, 5.0), (5.0, 10.0))
 
@@ -40,18 +42,26 @@ def recall_name(metres: float, degrees: float) -> str:
     return f"recall_{int(round(metres * 100))}cm_{int(round(degrees))}deg"
 
 
+def pose_errors(predicted_pose, true_pose) -> tuple[np.ndarray, np.ndarray]:
+    """Per-image errors of N×7 poses: position (m) and orientation (°, ``2·acos(|⟨q̂, q⟩|)``)."""
+    predicted_pose = np.asarray(predicted_pose, dtype=np.float64)
+    true_pose = np.asarray(true_pose, dtype=np.float64)
+    position = position_error(predicted_pose[:, :3], true_pose[:, :3])
+    return position, orientation_error_deg(predicted_pose[:, 3:], true_pose[:, 3:])
+
+
 def pose_metrics(predicted_pose, true_pose, predicted_scene, true_scene, scene_names) -> dict:
     """Per-scene and averaged metrics of predictions (N×7 poses, N scene indices each)."""
     predicted_pose = np.asarray(predicted_pose, dtype=np.float64)
-    true_pose = np.asarray(true_pose, dtype=np.float64)
     predicted_scene = np.asarray(predicted_scene)
     true_scene = np.asarray(true_scene)
     bad = ~np.all(np.isfinite(predicted_pose), axis=1)
     if bad.any():
-        raise C2FError(f"{int(bad.sum())} of {len(bad)} predicted poses are not finite (first at row "
-                       f"{int(np.nonzero(bad)[0][0])}); the model is broken, no metric computed")
-    position = position_error(predicted_pose[:, :3], true_pose[:, :3])
-    orientation = orientation_error_deg(predicted_pose[:, 3:], true_pose[:, 3:])
+        raise C2FError(
+            f"{int(bad.sum())} of {len(bad)} predicted poses are not finite (first at row "
+            f"{int(np.nonzero(bad)[0][0])}); the model is broken, no metric computed"
+        )
+    position, orientation = pose_errors(predicted_pose, true_pose)
     correct = predicted_scene == true_scene
 
     def summary(rows: np.ndarray) -> dict:
@@ -64,7 +74,9 @@ def pose_metrics(predicted_pose, true_pose, predicted_scene, true_scene, scene_n
             "scene_accuracy": float(np.mean(correct[rows])),
         }
         for metres, degrees in RECALL_THRESHOLDS:
-            values[recall_name(metres, degrees)] = float(np.mean((position[rows] <= metres) & (orientation[rows] <= degrees)))
+            values[recall_name(metres, degrees)] = float(
+                np.mean((position[rows] <= metres) & (orientation[rows] <= degrees))
+            )
         return values
 
     scenes = {}
@@ -74,11 +86,18 @@ def pose_metrics(predicted_pose, true_pose, predicted_scene, true_scene, scene_n
             scenes[name] = summary(rows)
     if not scenes:
         raise C2FError("no images to evaluate")
-    average = {key: float(np.mean([s[key] for s in scenes.values()])) for key in next(iter(scenes.values())) if key != "images"}
+    average = {
+        key: float(np.mean([s[key] for s in scenes.values()])) for key in next(iter(scenes.values())) if key != "images"
+    }
     average["images"] = int(len(true_scene))
-    return {"scenes": scenes, "average": average, "overall": summary(np.ones(len(true_scene), dtype=bool)),
-            "scene_accuracy": float(np.mean(correct)),
-            "position_error_m": position.tolist(), "orientation_error_deg": orientation.tolist()}
+    return {
+        "scenes": scenes,
+        "average": average,
+        "overall": summary(np.ones(len(true_scene), dtype=bool)),
+        "scene_accuracy": float(np.mean(correct)),
+        "position_error_m": position.tolist(),
+        "orientation_error_deg": orientation.tolist(),
+    }
 
 
 PROTOCOLS = ("ours", "authors")
@@ -100,14 +119,14 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
     """
     check_protocol(protocol)
     if protocol == "authors" and getattr(dataset, "position_clusters", None) is None:
-        raise C2FError("the authors' protocol needs each test pose's cluster: build the PoseDataset with the "
-                       "model's centroids")
+        raise C2FError(
+            "the authors' protocol needs each test pose's cluster: build the PoseDataset with "
+            "targets=c2f.clustering.cluster_targets(rows, model centroids)"
+        )
     model.eval()
     device = next(model.parameters()).device
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
     if progress:
-        from tqdm.auto import tqdm
-
         loader = tqdm(loader, desc="evaluate", unit="batch", dynamic_ncols=True, mininterval=0.5)
     poses, scenes, true_poses, true_scenes, rows, position_ids, orientation_ids = [], [], [], [], [], [], []
     seconds = 0.0
@@ -115,14 +134,15 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
         images = batch["image"].to(device)
         oracle = {}
         if protocol == "authors":
-            oracle = {"centroid_scene": batch["scene"], "position_cluster": batch["position_cluster"],
-                      "orientation_cluster": batch["orientation_cluster"]}
+            oracle = {
+                "centroid_scene": batch["scene"],
+                "position_cluster": batch["position_cluster"],
+                "orientation_cluster": batch["orientation_cluster"],
+            }
         start = time.perf_counter()
         outputs = model(images, **oracle)
         seconds += time.perf_counter() - start
-        pose = outputs["pose"].float().cpu()
-        pose[:, 3:] = torch.nn.functional.normalize(pose[:, 3:], dim=1)
-        poses.append(pose)
+        poses.append(unit_quaternion_pose(outputs["pose"]).cpu())
         scenes.append(outputs["scene"].cpu())
         position_ids.append(outputs.get("position_cluster", torch.full_like(batch["scene"], -1)).cpu())
         orientation_ids.append(outputs.get("orientation_cluster", torch.full_like(batch["scene"], -1)).cpu())
@@ -130,33 +150,52 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
         true_scenes.append(batch["scene"])
         rows.append(batch["index"])
     count = sum(len(p) for p in poses)
-    return {"pose": torch.cat(poses).numpy(), "scene": torch.cat(scenes).numpy(),
-            "true_pose": torch.cat(true_poses).numpy(), "true_scene": torch.cat(true_scenes).numpy(),
-            "position_cluster": torch.cat(position_ids).numpy(), "orientation_cluster": torch.cat(orientation_ids).numpy(),
-            "row": torch.cat(rows).numpy(), "ms_per_image": 1000.0 * seconds / max(count, 1),
-            "batch_size": batch_size, "protocol": protocol}
+    return {
+        "pose": torch.cat(poses).numpy(),
+        "scene": torch.cat(scenes).numpy(),
+        "true_pose": torch.cat(true_poses).numpy(),
+        "true_scene": torch.cat(true_scenes).numpy(),
+        "position_cluster": torch.cat(position_ids).numpy(),
+        "orientation_cluster": torch.cat(orientation_ids).numpy(),
+        "row": torch.cat(rows).numpy(),
+        "ms_per_image": 1000.0 * seconds / max(count, 1),
+        "batch_size": batch_size,
+        "protocol": protocol,
+    }
 
 
 def model_centroids(model, scene_names) -> Centroids:
     """The centroids stored in a c2f model's buffers."""
-    return Centroids(scene_names, model.position_centroids.detach().cpu().numpy(),
-                     model.orientation_centroids.detach().cpu().numpy())
+    return Centroids(
+        scene_names, model.position_centroids.detach().cpu().numpy(), model.orientation_centroids.detach().cpu().numpy()
+    )
 
 
-def evaluate_model(model, data_root, labels, scene_names, resize: int = 256, crop: int = 224,
-                   batch_size: int = 32, progress: bool = True, split: str | None = None,
-                   protocol: str = "ours") -> dict:
+def evaluate_model(
+    model,
+    data_root,
+    labels,
+    scene_names,
+    resize: int = 256,
+    crop: int = 224,
+    batch_size: int = 32,
+    progress: bool = True,
+    split: str | None = None,
+    protocol: str = "ours",
+) -> dict:
     """Metrics of ``model`` on the rows of a labels file (or table), under ``protocol``."""
     check_protocol(protocol)
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     if split is not None:
         table = table.select(split=split)
-    centroids = model_centroids(model, scene_names) if protocol == "authors" else None
-    dataset = PoseDataset(table, data_root, train=False, scene_names=scene_names, centroids=centroids,
-                          resize=resize, crop=crop)
+    targets = cluster_targets(table, model_centroids(model, scene_names)) if protocol == "authors" else None
+    dataset = PoseDataset(
+        table, data_root, train=False, scene_names=scene_names, targets=targets, resize=resize, crop=crop
+    )
     predictions = predict_dataset(model, dataset, batch_size=batch_size, progress=progress, protocol=protocol)
-    report = pose_metrics(predictions["pose"], predictions["true_pose"], predictions["scene"],
-                          predictions["true_scene"], scene_names)
+    report = pose_metrics(
+        predictions["pose"], predictions["true_pose"], predictions["scene"], predictions["true_scene"], scene_names
+    )
     report["ms_per_image"] = predictions["ms_per_image"]
     report["batch_size"] = batch_size
     report["protocol"] = protocol
@@ -165,10 +204,20 @@ def evaluate_model(model, data_root, labels, scene_names, resize: int = 256, cro
     return report
 
 
-def evaluate_checkpoint(checkpoint_path, data_root, labels, out_path=None, batch_size: int = 32,
-                        split: str | None = None, progress: bool = True, dtype=None, protocol: str = "ours") -> dict:
+def evaluate_checkpoint(
+    checkpoint_path,
+    data_root,
+    labels,
+    out_path=None,
+    batch_size: int = 32,
+    split: str | None = None,
+    progress: bool = True,
+    dtype=None,
+    protocol: str = "ours",
+) -> dict:
     """Evaluate a c2f checkpoint; write ``REPORT.json`` and ``REPORT.predictions.csv`` beside it.
 
+    ``checkpoint_path`` is read once (:meth:`c2f.predictor.Predictor.from_checkpoint`).
     ``labels``: a labels file or a :class:`~c2f.data.labels.Labels` table. When the run was
     trained on some ``scenes`` only (the ``cambridge`` preset's four), rows of other scenes are
     left out, and the report counts them under ``left_out``.
@@ -177,31 +226,39 @@ def evaluate_checkpoint(checkpoint_path, data_root, labels, out_path=None, batch
     ``protocol``: "ours" (the image alone) or "authors" (true scene's centroids and true
     cluster, as the paper's c2f numbers were measured); the report records it.
     """
-    from c2f.model import load_checkpoint_model
-
     check_protocol(protocol)
-    model, checkpoint = load_checkpoint_model(checkpoint_path)
-    if dtype is not None:
-        from c2f.inference import prepare_for_inference
-
-        model = prepare_for_inference(model, dtype)
-    config = checkpoint["config"]
-    scene_names = list(checkpoint["scene_names"])
+    predictor = Predictor.from_checkpoint(checkpoint_path, dtype)
+    scene_names = predictor.scene_names
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     left_out = {}
-    if config.get("scenes"):
-        trained = set(config["scenes"])
+    if predictor.scenes:
+        trained = set(predictor.scenes)
         left_out = {name: table.scene.count(name) for name in table.scene_names if name not in trained}
         table = table.subset([scene in trained for scene in table.scene])
-    report = evaluate_model(model, data_root, table, scene_names, resize=config.get("resize", 256),
-                            crop=config.get("crop", 224), batch_size=batch_size, progress=progress, split=split,
-                            protocol=protocol)
+    report = evaluate_model(
+        predictor.model,
+        data_root,
+        table,
+        scene_names,
+        resize=predictor.transform.resize,
+        crop=predictor.transform.crop,
+        batch_size=batch_size,
+        progress=progress,
+        split=split,
+        protocol=protocol,
+    )
     predictions, table = report.pop("predictions"), report.pop("labels")
     report.pop("position_error_m")
     report.pop("orientation_error_deg")
-    report.update({"checkpoint": str(checkpoint_path), "labels": table.source, "scene_names": scene_names,
-                   "left_out": left_out,
-                   "inference_dtype": None if dtype is None else str(dtype).replace("torch.", "")})
+    report.update(
+        {
+            "checkpoint": str(checkpoint_path),
+            "labels": table.source,
+            "scene_names": scene_names,
+            "left_out": left_out,
+            "inference_dtype": None if dtype is None else str(dtype).replace("torch.", ""),
+        }
+    )
     if out_path is not None:
         out_path = Path(out_path)
         out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -212,17 +269,31 @@ def evaluate_checkpoint(checkpoint_path, data_root, labels, out_path=None, batch
 
 def write_predictions(predictions: dict, table, scene_names, path) -> Path:
     """One row per image: true and predicted scene and pose, and both errors."""
-    position = position_error(predictions["pose"][:, :3], predictions["true_pose"][:, :3])
-    orientation = orientation_error_deg(predictions["pose"][:, 3:], predictions["true_pose"][:, 3:])
+    position, orientation = pose_errors(predictions["pose"], predictions["true_pose"])
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle, lineterminator="\n")
-        writer.writerow(["img_path", "scene", "predicted_scene", "t1", "t2", "t3", "q1", "q2", "q3", "q4",
-                         "position_error_m", "orientation_error_deg"])
+        writer.writerow(
+            [
+                "img_path",
+                "scene",
+                "predicted_scene",
+                "t1",
+                "t2",
+                "t3",
+                "q1",
+                "q2",
+                "q3",
+                "q4",
+                "position_error_m",
+                "orientation_error_deg",
+            ]
+        )
         for i, row in enumerate(predictions["row"]):
-            writer.writerow([table.img_path[row], scene_names[predictions["true_scene"][i]],
-                             scene_names[predictions["scene"][i]]]
-                            + [f"{v:.6f}" for v in predictions["pose"][i]]
-                            + [f"{position[i]:.6f}", f"{orientation[i]:.6f}"])
+            writer.writerow(
+                [table.img_path[row], scene_names[predictions["true_scene"][i]], scene_names[predictions["scene"][i]]]
+                + [f"{v:.6f}" for v in predictions["pose"][i]]
+                + [f"{position[i]:.6f}", f"{orientation[i]:.6f}"]
+            )
     return Path(path)
 
 
@@ -233,46 +304,28 @@ def format_report(report: dict) -> str:
     for name, values in rows:
         if name == "average":
             lines.append("-" * len(lines[0]))
-        lines.append(f"{name:<22}{values['images']:>7}{values['median_position_m']:>10.3f}"
-                     f"{values['median_orientation_deg']:>10.2f}{values['mean_position_m']:>9.3f}"
-                     f"{values['mean_orientation_deg']:>9.2f}{values['scene_accuracy']:>11.3f}")
-    recalls = ", ".join(f"{f'{m * 100:g} cm' if m < 1 else f'{m:g} m'}/{d:g}°: {report['overall'][recall_name(m, d)]:.3f}"
-                        for m, d in RECALL_THRESHOLDS)
+        lines.append(
+            f"{name:<22}{values['images']:>7}{values['median_position_m']:>10.3f}"
+            f"{values['median_orientation_deg']:>10.2f}{values['mean_position_m']:>9.3f}"
+            f"{values['mean_orientation_deg']:>9.2f}{values['scene_accuracy']:>11.3f}"
+        )
+    recalls = ", ".join(
+        f"{f'{m * 100:g} cm' if m < 1 else f'{m:g} m'}/{d:g}°: {report['overall'][recall_name(m, d)]:.3f}"
+        for m, d in RECALL_THRESHOLDS
+    )
     lines.append(f"recall (all images) {recalls}")
-    lines.append(f"scene accuracy {report['scene_accuracy']:.3f}; inference {report['ms_per_image']:.1f} ms/image "
-                 f"(batch {report['batch_size']}); protocol '{report.get('protocol', 'ours')}'")
+    lines.append(
+        f"scene accuracy {report['scene_accuracy']:.3f}; inference {report['ms_per_image']:.1f} ms/image "
+        f"(batch {report['batch_size']}); protocol '{report.get('protocol', 'ours')}'"
+    )
     if report.get("left_out"):
         counts = ", ".join(f"{name} {count}" for name, count in report["left_out"].items())
         lines.append(f"left out (scenes the model was not trained on): {counts} row(s)")
     return "\n".join(lines)
 
 
-@torch.inference_mode()
 def predict_images(checkpoint_path, image_paths, batch_size: int = 16, dtype=None) -> list[dict]:
-    """Pose and scene of image files, from the image alone: one dict per image (``dtype`` as
-    in :func:`evaluate_checkpoint`)."""
-    from c2f.data.dataset import read_rgb, test_transform
-    from c2f.model import load_checkpoint_model
-
-    model, checkpoint = load_checkpoint_model(checkpoint_path)
-    if dtype is not None:
-        from c2f.inference import prepare_for_inference
-
-        model = prepare_for_inference(model, dtype)
-    scene_names = list(checkpoint["scene_names"])
-    transform = test_transform(checkpoint["config"].get("resize", 256), checkpoint["config"].get("crop", 224))
-    results = []
-    for start in range(0, len(image_paths), batch_size):
-        chunk = [Path(p) for p in image_paths[start:start + batch_size]]
-        images = []
-        for path in chunk:
-            image = read_rgb(path)
-            if image is None:
-                raise C2FError(f"{path}: missing or not a readable image")
-            images.append(transform(image))
-        outputs = model(torch.stack(images))
-        pose = outputs["pose"].float()
-        pose[:, 3:] = torch.nn.functional.normalize(pose[:, 3:], dim=1)
-        for path, p, s in zip(chunk, pose.tolist(), outputs["scene"].tolist()):
-            results.append({"image": str(path), "scene": scene_names[s], "t": p[:3], "q": p[3:]})
-    return results
+    """Pose and scene of image files, from the image alone: one dict per image (``image``,
+    ``scene``, ``t``, ``q``; see :meth:`c2f.predictor.Predictor.predict_files`; ``dtype`` as in
+    :func:`evaluate_checkpoint`)."""
+    return Predictor.from_checkpoint(checkpoint_path, dtype).predict_files(image_paths, batch_size)

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from c2f.errors import C2FError
+from c2f.predictor import Predictor
 
 INPUT_NAME = "images"
 
@@ -51,36 +52,34 @@ class _InferenceOutputs(nn.Module):
 
 
 def _require(module_name: str, purpose: str):
+    """Import an optional dependency when it is needed (onnx, onnxruntime: heavy, and not needed
+    for anything else), with a clear error when it is missing."""
     try:
         return __import__(module_name)
     except ImportError:
-        raise C2FError(f"{purpose} needs the '{module_name}' package, which is not installed "
-                       f"(pip install {module_name})") from None
+        raise C2FError(
+            f"{purpose} needs the '{module_name}' package, which is not installed (pip install {module_name})"
+        ) from None
 
 
-def _model_and_image_size(model_or_checkpoint_path, image_size):
-    """A model (eval mode) and the image side: given, from the training config's crop, or 224."""
-    from c2f.model import load_checkpoint_model
-
-    if isinstance(model_or_checkpoint_path, nn.Module):
-        return model_or_checkpoint_path, image_size or 224
-    model, checkpoint = load_checkpoint_model(model_or_checkpoint_path)
-    if image_size is None:
-        # Training checkpoints keep the training settings (with the crop) under "config"; ours
-        # from make_checkpoint keep the model settings there, without a crop: the paper's 224.
-        image_size = int(checkpoint.get("config", {}).get("crop", 224))
-    return model, image_size
+def _model_and_image_size(source, image_size):
+    """A model and the image side: given, else the checkpoint's test crop (224 for a bare model)."""
+    if isinstance(source, nn.Module):
+        return source, image_size or 224
+    predictor = source if isinstance(source, Predictor) else Predictor.from_checkpoint(source)
+    return predictor.model, image_size or predictor.transform.crop
 
 
-def export_onnx(model_or_checkpoint_path, onnx_path, image_size=None, opset: int = 17) -> Path:
-    """Write the eval-mode inference graph of a model (or a checkpoint file) to ``onnx_path``.
+def export_onnx(source, onnx_path, image_size=None, opset: int = 17) -> Path:
+    """Write the eval-mode inference graph of ``source`` to ``onnx_path``; returns the path.
 
+    ``source``: a model, a :class:`c2f.predictor.Predictor`, or a checkpoint file (read once).
     ``image_size``: the square image side the graph is traced at (default: the checkpoint's
-    training crop, else 224). Returns the path written. The model's own training/eval mode is
+    test crop, i.e. its training crop, else 224). The model's own training/eval mode is
     restored afterwards.
     """
     onnx = _require("onnx", "ONNX export")
-    model, image_size = _model_and_image_size(model_or_checkpoint_path, image_size)
+    model, image_size = _model_and_image_size(source, image_size)
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = _InferenceOutputs(model)
@@ -99,9 +98,16 @@ def export_onnx(model_or_checkpoint_path, onnx_path, image_size=None, opset: int
             warnings.filterwarnings("ignore", "You are using the legacy TorchScript", DeprecationWarning)
             warnings.filterwarnings("ignore", "The feature will be removed", DeprecationWarning)
             warnings.filterwarnings("ignore", "Exporting aten::index operator", UserWarning)
-            torch.onnx.export(wrapper, (example,), str(onnx_path), input_names=[INPUT_NAME],
-                              output_names=wrapper.names, dynamic_axes=dynamic_axes, opset_version=opset,
-                              dynamo=False)
+            torch.onnx.export(
+                wrapper,
+                (example,),
+                str(onnx_path),
+                input_names=[INPUT_NAME],
+                output_names=wrapper.names,
+                dynamic_axes=dynamic_axes,
+                opset_version=opset,
+                dynamo=False,
+            )
     finally:
         model.train(was_training)
     onnx.checker.check_model(str(onnx_path))
@@ -117,13 +123,15 @@ def onnx_predict(onnx_path, images) -> dict:
     try:
         session = onnxruntime.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
     except Exception as error:
-        raise C2FError(f"{onnx_path}: not a loadable ONNX model ({type(error).__name__}: "
-                       f"{str(error).splitlines()[0] if str(error) else ''})") from None
+        raise C2FError(
+            f"{onnx_path}: not a loadable ONNX model ({type(error).__name__}: "
+            f"{str(error).splitlines()[0] if str(error) else ''})"
+        ) from None
     if isinstance(images, torch.Tensor):
         images = images.detach().cpu().numpy()
     images = np.ascontiguousarray(images, dtype=np.float32)
     names = [output.name for output in session.get_outputs()]
-    return dict(zip(names, session.run(names, {INPUT_NAME: images})))
+    return dict(zip(names, session.run(names, {INPUT_NAME: images}), strict=True))
 
 
 def check_onnx(model, onnx_path, images) -> float:

@@ -114,9 +114,7 @@ def matrix_to_quaternion(rotation) -> np.ndarray:
     m10, m11, m12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
     m20, m21, m22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
     # 4·(component)² for each of w, x, y, z
-    squares = np.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1
-    )
+    squares = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
     # candidate quaternions, each scaled by 4·(its largest-component value)
     candidates = np.stack(
         [
@@ -177,10 +175,8 @@ def orientation_error_deg(predicted, true) -> np.ndarray:
     ``r = q̂* ⊗ q``, which is exact at 0° and 180°; :func:`orientation_error_deg_acos` is the
     clamped textbook form, kept to show that the two agree.
     """
-    relative = quaternion_multiply(quaternion_conjugate(normalize_quaternion(predicted)),
-                                   normalize_quaternion(true))
-    return np.degrees(2.0 * np.arctan2(np.linalg.norm(relative[..., 1:], axis=-1),
-                                       np.abs(relative[..., 0])))
+    relative = quaternion_multiply(quaternion_conjugate(normalize_quaternion(predicted)), normalize_quaternion(true))
+    return np.degrees(2.0 * np.arctan2(np.linalg.norm(relative[..., 1:], axis=-1), np.abs(relative[..., 0])))
 
 
 def orientation_error_deg_acos(predicted, true) -> np.ndarray:

@@ -54,7 +54,9 @@ class C2FLoss(nn.Module):
         if log_probs.shape[1] == 0:
             return log_probs.new_zeros(())
         if cluster is None:
-            raise ValueError(f"the model has {log_probs.shape[1]} {name} clusters: pass the ground-truth {name}_cluster ids")
+            raise ValueError(
+                f"the model has {log_probs.shape[1]} {name} clusters: pass the ground-truth {name}_cluster ids"
+            )
         return F.nll_loss(log_probs, torch.as_tensor(cluster, device=log_probs.device).long())
 
     def forward(self, outputs, pose, scene, position_cluster=None, orientation_cluster=None):

@@ -20,12 +20,12 @@ backbone has no place for.
 """
 
 import re
-from pathlib import Path
 
 import torch
 
+from c2f.checkpoint import load_file, make_checkpoint, save_atomic
 from c2f.errors import C2FError, at
-from c2f.model import C2FMSTransformer, ModelConfig, make_checkpoint
+from c2f.model import C2FMSTransformer, ModelConfig
 
 OFFICIAL_HEADS = 8
 OFFICIAL_BACKBONE = "efficientnet-b0"
@@ -83,7 +83,7 @@ def is_unused_backbone_key(name):
 def map_official_key(key):
     """One of their keys -> ours; None for a key we drop (unused backbone part)."""
     if key.startswith(BACKBONE_PREFIX):
-        name = key[len(BACKBONE_PREFIX):]
+        name = key[len(BACKBONE_PREFIX) :]
         return None if is_unused_backbone_key(name) else "backbone." + name
     match = _LAYER_KEY.match(key)
     if match:
@@ -99,22 +99,17 @@ def map_official_key(key):
         if key == theirs:
             return ours
         if key.startswith(theirs + "."):
-            return ours + key[len(theirs):]
+            return ours + key[len(theirs) :]
     raise KeyError(key)
 
 
-def _read_state_dict(path_or_state_dict):
+def _read_state_dict(path_or_state_dict, source=None):
     """A path (torch.load, weights_only) or a dict -> (state dict, name for messages)."""
     if isinstance(path_or_state_dict, dict):
-        loaded, source = path_or_state_dict, "official state dict"
+        loaded, source = path_or_state_dict, str(source or "official state dict")
     else:
         source = str(path_or_state_dict)
-        try:
-            loaded = torch.load(path_or_state_dict, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise C2FError(f"{source}: checkpoint not found") from None
-        except Exception as error:  # unpickling errors come in many types
-            raise C2FError(f"{source}: not a readable PyTorch checkpoint ({type(error).__name__}: {error})") from None
+        loaded = load_file(path_or_state_dict, "checkpoint")
     if isinstance(loaded, dict):
         for wrapper in ("model", "state_dict"):
             if isinstance(loaded.get(wrapper), dict):
@@ -149,7 +144,10 @@ def infer_official_config(state_dict, source="official state dict", heads=OFFICI
     num_scenes, d_model = _shape(state_dict, "query_embed_t.weight", source, 2)
     head_hidden = _shape(state_dict, "regressor_head_t.fc_h.weight", source, 2)[0]
     clusters = {}
-    for name, key in (("position_clusters", "t_cluster_embed.weight"), ("orientation_clusters", "rot_cluster_embed.weight")):
+    for name, key in (
+        ("position_clusters", "t_cluster_embed.weight"),
+        ("orientation_clusters", "rot_cluster_embed.weight"),
+    ):
         clusters[name] = _shape(state_dict, key, source, 2)[0] if key in state_dict else 0
     layers = {
         f"{branch}_{stack}_layers": _layer_count(state_dict, f"{theirs}.{stack}.layers.", source)
@@ -163,9 +161,16 @@ def infer_official_config(state_dict, source="official state dict", heads=OFFICI
             break
     try:
         return ModelConfig(
-            num_scenes=num_scenes, d_model=d_model, heads=heads, feedforward=feedforward,
-            head_hidden=head_hidden, dropout=0.1, backbone=OFFICIAL_BACKBONE, pretrained_backbone=False,
-            **clusters, **layers,
+            num_scenes=num_scenes,
+            d_model=d_model,
+            heads=heads,
+            feedforward=feedforward,
+            head_hidden=head_hidden,
+            dropout=0.1,
+            backbone=OFFICIAL_BACKBONE,
+            pretrained_backbone=False,
+            **clusters,
+            **layers,
         )
     except C2FError as error:
         raise C2FError(f"{source}: the shapes give an impossible model: {error}") from None
@@ -181,7 +186,9 @@ def _set_official_centroids(model, position_centroids, orientation_centroids, so
             raise at(source, str(error), field=name) from None
 
 
-def load_official(path_or_state_dict, position_centroids=None, orientation_centroids=None, heads=OFFICIAL_HEADS):
+def load_official(
+    path_or_state_dict, position_centroids=None, orientation_centroids=None, heads=OFFICIAL_HEADS, source=None
+):
     """Build our model from the authors' MS-Transformer or c2f-MS-Transformer weights (eval mode).
 
     ``path_or_state_dict``: a ``.pth`` path (read with ``weights_only=True``; a dict wrapping the
@@ -192,7 +199,7 @@ def load_official(path_or_state_dict, position_centroids=None, orientation_centr
     centroid file); None leaves zeros, which the caller must replace (``model.set_centroids``).
     Anything that is not such a state dict raises a C2FError naming the source and the key.
     """
-    state_dict, source = _read_state_dict(path_or_state_dict)
+    state_dict, source = _read_state_dict(path_or_state_dict, source)
     config = infer_official_config(state_dict, source, heads)
     model = C2FMSTransformer(config)
     expected = model.state_dict()
@@ -210,7 +217,8 @@ def load_official(path_or_state_dict, position_centroids=None, orientation_centr
             raise at(source, "does not fit the model its other shapes describe", field=key)
         if tuple(value.shape) != tuple(expected[ours].shape):
             raise at(
-                source, f"shape {tuple(value.shape)} is inconsistent with the rest (expected {tuple(expected[ours].shape)})",
+                source,
+                f"shape {tuple(value.shape)} is inconsistent with the rest (expected {tuple(expected[ours].shape)})",
                 field=key,
             )
         mapped[ours] = value
@@ -228,41 +236,51 @@ def load_official(path_or_state_dict, position_centroids=None, orientation_centr
 def _official_name(ours):
     """Our key -> theirs, for error messages (inverse of :func:`map_official_key`)."""
     if ours.startswith("backbone."):
-        return BACKBONE_PREFIX + ours[len("backbone."):]
+        return BACKBONE_PREFIX + ours[len("backbone.") :]
     for theirs_transformer, our_transformer in TRANSFORMERS.items():
         if ours.startswith(our_transformer + "."):
-            rest = ours[len(our_transformer) + 1:]
+            rest = ours[len(our_transformer) + 1 :]
             for stack, modules in LAYER_MODULES.items():
                 for theirs_module, our_module in modules.items():
-                    rest = re.sub(rf"^({stack}\.layers\.\d+\.){re.escape(our_module)}\.", rf"\g<1>{theirs_module}.", rest)
+                    rest = re.sub(
+                        rf"^({stack}\.layers\.\d+\.){re.escape(our_module)}\.", rf"\g<1>{theirs_module}.", rest
+                    )
             return f"{theirs_transformer}.{rest}"
     for theirs, mine in TOP_LEVEL_KEYS.items():
         if ours == mine or ours.startswith(mine + "."):
-            return theirs + ours[len(mine):]
+            return theirs + ours[len(mine) :]
     return ours
 
 
 def convert_official(
-    checkpoint_path, out_path, position_centroids=None, orientation_centroids=None, scene_names=None, centroids=None
+    checkpoint_path,
+    out_path,
+    position_centroids=None,
+    orientation_centroids=None,
+    scene_names=None,
+    centroids=None,
+    source=None,
 ):
-    """Convert an authors' checkpoint into ours (see :func:`c2f.model.make_checkpoint`); returns ``out_path``.
+    """Convert an authors' checkpoint into ours (see :mod:`c2f.checkpoint`); returns ``out_path``.
 
+    ``checkpoint_path``: their ``.pth`` file, or what :func:`c2f.checkpoint.load_file` read from
+    it (then ``source`` names the file, for messages and the record in the converted file).
     Centroids as in :func:`load_official`, or ``centroids``: a :class:`c2f.clustering.Centroids`
     (anything with ``position``, ``orientation`` and ``scene_names``), which also supplies the
-    scene names when ``scene_names`` is None. The written file loads with
-    ``torch.load(out_path, weights_only=True)`` and :func:`c2f.model.load_checkpoint_model`; its
-    config records heads = 8, as the authors ran.
+    scene names when ``scene_names`` is None. The written file loads with ``torch.load(out_path,
+    weights_only=True)`` and :meth:`c2f.predictor.Predictor.from_checkpoint`; its config records
+    heads = 8, as the authors ran.
     """
     if centroids is not None:
         if position_centroids is not None or orientation_centroids is not None:
             raise ValueError("pass either centroids or position_centroids/orientation_centroids, not both")
         position_centroids, orientation_centroids = centroids.position, centroids.orientation
         scene_names = list(centroids.scene_names) if scene_names is None else scene_names
-    model = load_official(checkpoint_path, position_centroids, orientation_centroids)
+    source = str(checkpoint_path) if source is None and not isinstance(checkpoint_path, dict) else source
+    model = load_official(checkpoint_path, position_centroids, orientation_centroids, source=source)
     if scene_names is not None and len(scene_names) != model.config.num_scenes:
         raise C2FError(
-            f"{checkpoint_path}: {len(scene_names)} scene names given for a model of {model.config.num_scenes} scenes"
+            f"{source}: {len(scene_names)} scene names given for a model of {model.config.num_scenes} scenes"
         )
-    checkpoint = make_checkpoint(model, scene_names, source={"official_checkpoint": str(checkpoint_path)})
-    torch.save(checkpoint, out_path)
-    return Path(out_path)
+    checkpoint = make_checkpoint(model, scene_names, source={"official_checkpoint": str(source)})
+    return save_atomic(checkpoint, out_path)

@@ -28,15 +28,24 @@ share of correctly classified test images.
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from c2f.baselines import ImageRetrieval, PoseNetAPR, train_apr
+from c2f.bench import _machine
+from c2f.checkpoint import read_checkpoint
+from c2f.config import apply_overrides, load_preset
+from c2f.data.dataset import PoseDataset
+from c2f.data.labels import read_labels
+from c2f.data.synthetic import ensure_rendered
 from c2f.errors import C2FError
-from c2f.evaluate import RECALL_THRESHOLDS, pose_metrics, recall_name
+from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, pose_metrics, predict_dataset, recall_name
+from c2f.files import write_json
+from c2f.model import model_from_checkpoint
+from c2f.train import ensure_trained, read_metrics
 
 #: The committed results of the full study, which notebook 07 reads: seed 0, and seeds 0 and 1
 #: (``--repeats 2``; the same seed-0 runs, from the cache, plus a second seed).
@@ -44,8 +53,13 @@ COMMITTED_RESULTS = Path(__file__).resolve().parents[1] / "data" / "results" / "
 COMMITTED_TWO_SEEDS = COMMITTED_RESULTS.with_name("accuracy_bench_2seeds.json")
 CLUSTER_COUNTS = (1, 2, 4, 8)
 RETRIEVAL_K = 3
-METHODS = ("retrieval_nearest", "retrieval_interpolated", "posenet", "ms_transformer",
-           *(f"c2f_k{k}" for k in CLUSTER_COUNTS))
+METHODS = (
+    "retrieval_nearest",
+    "retrieval_interpolated",
+    "posenet",
+    "ms_transformer",
+    *(f"c2f_k{k}" for k in CLUSTER_COUNTS),
+)
 METHOD_LABELS = {
     "retrieval_nearest": "retrieval, nearest image",
     "retrieval_interpolated": f"retrieval, {RETRIEVAL_K}-NN interpolated",
@@ -53,22 +67,40 @@ METHOD_LABELS = {
     "ms_transformer": "MS-Transformer (K=0)",
     **{f"c2f_k{k}": f"c2f-MS-Transformer K={k}" for k in CLUSTER_COUNTS},
 }
-STATISTICS = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg",
-              "scene_accuracy", *(recall_name(m, d) for m, d in RECALL_THRESHOLDS))
+STATISTICS = (
+    "median_position_m",
+    "median_orientation_deg",
+    "mean_position_m",
+    "mean_orientation_deg",
+    "scene_accuracy",
+    *(recall_name(m, d) for m, d in RECALL_THRESHOLDS),
+)
 # The quick study: the tiny scenes, 64 px, a handful of steps; every method, every K.
-QUICK_OVERRIDES = ("resize=64", "crop=64", "batch_size=8", "epochs=1", "max_steps=6", "lr_step=1", "progress=false",
-                   "log_every=50", "model.d_model=32", "model.feedforward=32", "model.head_hidden=32")
+QUICK_OVERRIDES = (
+    "resize=64",
+    "crop=64",
+    "batch_size=8",
+    "epochs=1",
+    "max_steps=6",
+    "lr_step=1",
+    "progress=false",
+    "log_every=50",
+    "model.d_model=32",
+    "model.feedforward=32",
+    "model.head_hidden=32",
+)
 
 
 def study_overrides(quick: bool, clusters: int) -> list[str]:
     """The ``--set`` overrides of one Transformer run of the study (all but the seed)."""
-    return (list(QUICK_OVERRIDES) if quick else []) + [f"model.position_clusters={clusters}",
-                                                       f"model.orientation_clusters={clusters}"]
+    return (list(QUICK_OVERRIDES) if quick else []) + [
+        f"model.position_clusters={clusters}",
+        f"model.orientation_clusters={clusters}",
+    ]
 
 
 def study_config(preset: str, seed: int, quick: bool, clusters: int):
     """The training config of one Transformer run of the study."""
-    from c2f.train import apply_overrides, load_preset
 
     return apply_overrides(load_preset(preset), [f"seed={seed}", *study_overrides(quick, clusters)])
 
@@ -81,37 +113,36 @@ def _metrics(pose, true_pose, scene, true_scene, scene_names) -> dict:
 
 
 def _datasets(data, config, scene_names):
-    from c2f.data.dataset import PoseDataset
-    from c2f.data.labels import read_labels
 
     train_labels, test_labels = read_labels(data / "train.csv"), read_labels(data / "test.csv")
     size = {"resize": config.resize, "crop": config.crop}
-    return (train_labels, test_labels,
-            PoseDataset(train_labels, data, train=False, scene_names=scene_names, **size),
-            PoseDataset(test_labels, data, train=False, scene_names=scene_names, **size))
+    return (
+        train_labels,
+        test_labels,
+        PoseDataset(train_labels, data, train=False, scene_names=scene_names, **size),
+        PoseDataset(test_labels, data, train=False, scene_names=scene_names, **size),
+    )
 
 
 def run_retrieval(data, config, scene_names) -> dict:
     """Both retrieval variants' reports (no training)."""
-    from c2f.baselines import ImageRetrieval
 
     _, _, train_set, test_set = _datasets(data, config, scene_names)
     retrieval = ImageRetrieval(k=RETRIEVAL_K).fit(train_set)
     predicted = retrieval.predict(test_set)
     true_pose, true_scene = test_set.poses, test_set.scene_ids
-    return {"retrieval_nearest": _metrics(predicted["nearest"], true_pose, predicted["scene"], true_scene, scene_names),
-            "retrieval_interpolated": _metrics(predicted["interpolated"], true_pose, predicted["scene"], true_scene,
-                                               scene_names)}
+    return {
+        "retrieval_nearest": _metrics(predicted["nearest"], true_pose, predicted["scene"], true_scene, scene_names),
+        "retrieval_interpolated": _metrics(
+            predicted["interpolated"], true_pose, predicted["scene"], true_scene, scene_names
+        ),
+    }
 
 
 def run_posenet(data, config, scene_names, seed: int, log=None) -> dict:
     """One PoseNet-style APR per scene, each trained for ``config.epochs`` epochs of its scene."""
-    from c2f.baselines import PoseNetAPR, train_apr
-    from c2f.data.dataset import PoseDataset
-    from c2f.evaluate import predict_dataset
 
     train_labels, test_labels, _, _ = _datasets(data, config, scene_names)
-    model_values = config.model
     # The Transformers' budget: epochs × full batches of all scenes, capped by max_steps; every
     # scene's APR gets the same share of it (epochs × its own full batches, scaled alike).
     multi_scene_steps = config.epochs * (len(train_labels) // config.batch_size)
@@ -120,20 +151,25 @@ def run_posenet(data, config, scene_names, seed: int, log=None) -> dict:
     for index, name in enumerate(scene_names):
         scene_train = train_labels.select(scenes=[name])
         scene_test = test_labels.select(scenes=[name])
-        train_set = PoseDataset(scene_train, data, train=True, scene_names=[name], resize=config.resize,
-                                crop=config.crop, color_jitter=tuple(config.color_jitter))
-        test_set = PoseDataset(scene_test, data, train=False, scene_names=[name], resize=config.resize,
-                               crop=config.crop)
+        train_set = PoseDataset(
+            scene_train,
+            data,
+            train=True,
+            scene_names=[name],
+            resize=config.resize,
+            crop=config.crop,
+            color_jitter=tuple(config.color_jitter),
+        )
+        test_set = PoseDataset(
+            scene_test, data, train=False, scene_names=[name], resize=config.resize, crop=config.crop
+        )
         steps_per_epoch = len(train_set) // config.batch_size
         steps = max(1, round(config.epochs * steps_per_epoch * scale))
         torch.manual_seed(seed)
-        model = PoseNetAPR(model_values.get("backbone", "efficientnet-lite0"),
-                           pretrained=model_values.get("pretrained_backbone", True),
-                           hidden=int(model_values.get("head_hidden", 1024)))
-        train_apr(model, train_set, steps, config.batch_size, config.lr, seed=seed, s_x=config.s_x, s_q=config.s_q,
-                  weight_decay=config.weight_decay, lr_step=config.lr_step * steps_per_epoch,
-                  lr_gamma=config.lr_gamma, adam_betas=config.adam_betas, adam_eps=config.adam_eps,
-                  freeze=config.freeze)
+        model = PoseNetAPR(
+            config.model.backbone, pretrained=config.model.pretrained_backbone, hidden=config.model.head_hidden
+        )
+        train_apr(model, train_set, config, steps, seed=seed, lr_step=config.lr_step * steps_per_epoch)
         if log:
             log(f"  PoseNet {name}: {steps} steps")
         poses.append(predict_dataset(model, test_set)["pose"])
@@ -145,25 +181,26 @@ def run_posenet(data, config, scene_names, seed: int, log=None) -> dict:
 
 def run_transformer(preset, seed: int, quick: bool, clusters: int, scene_names) -> tuple[dict, bool]:
     """Train (or reuse from the cache) and evaluate one MS-Transformer / c2f run; (report, cached)."""
-    from c2f.data.synthetic import ensure_rendered
-    from c2f.evaluate import evaluate_model
-    from c2f.model import load_checkpoint_model
-    from c2f.train import ensure_trained, read_checkpoint
 
     config = study_config(preset, seed, quick, clusters)
     messages = []
-    checkpoint_path = ensure_trained(preset, seed=seed, overrides=study_overrides(quick, clusters), data_seed=0,
-                                     log=messages.append)
+    checkpoint_path = ensure_trained(
+        preset, seed=seed, overrides=study_overrides(quick, clusters), data_seed=0, log=messages.append
+    )
     cached = not any(message.startswith(("training", "resuming")) for message in messages)
     data = ensure_rendered(config.synthetic, seed=0)
-    model, checkpoint = load_checkpoint_model(checkpoint_path)
+    checkpoint = read_checkpoint(checkpoint_path)
+    model = model_from_checkpoint(checkpoint, str(checkpoint_path))
     if list(checkpoint["scene_names"]) != list(scene_names):
-        raise RuntimeError(f"{checkpoint_path}: scenes {checkpoint['scene_names']} differ from the study's {scene_names}")
-    report = evaluate_model(model, data, data / "test.csv", scene_names, resize=config.resize, crop=config.crop,
-                            progress=False)
+        raise RuntimeError(
+            f"{checkpoint_path}: scenes {checkpoint['scene_names']} differ from the study's {scene_names}"
+        )
+    report = evaluate_model(
+        model, data, data / "test.csv", scene_names, resize=config.resize, crop=config.crop, progress=False
+    )
     for name in ("predictions", "labels", "position_error_m", "orientation_error_deg"):
         report.pop(name)
-    report["steps"] = int(read_checkpoint(checkpoint_path)["step"])
+    report["steps"] = int(checkpoint["resume"]["step"])
     report["train_s"] = training_seconds(checkpoint_path.parent, config.batch_size)
     return report, cached
 
@@ -171,7 +208,6 @@ def run_transformer(preset, seed: int, quick: bool, clusters: int, scene_names) 
 def training_seconds(run_dir, batch_size: int) -> float:
     """Training time of a run, from its metrics log (each logged window's images / images per s):
     what a cached run took when it trained, data loading included, checkpoints not."""
-    from c2f.train import read_metrics
 
     seconds, previous_step = 0.0, 0
     for record in read_metrics(run_dir):
@@ -199,9 +235,6 @@ def _transformer_job(method, preset, seed, quick, clusters, scene_names):
 
 def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, methods=METHODS, log=print) -> dict:
     """Every method of ``methods`` for every seed; see the module docstring. JSON-serialisable."""
-    from c2f.bench import _machine
-    from c2f.data.labels import read_labels
-    from c2f.data.synthetic import ensure_rendered
 
     unknown = sorted(set(methods) - set(METHODS))
     if unknown:
@@ -219,7 +252,7 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
         jobs = []
         if {"retrieval_nearest", "retrieval_interpolated"} & set(methods):
             # No training and no randomness: computed once, the same rows for every seed.
-            def retrieval_job():
+            def retrieval_job(seed_config=seed_config):
                 cached = bool(retrieval)
                 if not cached:
                     retrieval.update(run_retrieval(data, seed_config, scene_names))
@@ -227,10 +260,11 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
 
             jobs.append((("retrieval_nearest", "retrieval_interpolated"), retrieval_job))
         if "posenet" in methods:
-            jobs.append((("posenet",), lambda: (run_posenet(data, seed_config, scene_names, seed, log), False)))
+            posenet_job = lambda cfg=seed_config, s=seed: (run_posenet(data, cfg, scene_names, s, log), False)  # noqa: E731
+            jobs.append((("posenet",), posenet_job))
         for method in methods:
             if method == "ms_transformer" or method.startswith("c2f_k"):
-                clusters = 0 if method == "ms_transformer" else int(method[len("c2f_k"):])
+                clusters = 0 if method == "ms_transformer" else int(method[len("c2f_k") :])
                 jobs.append(((method,), _transformer_job(method, preset, seed, quick, clusters, scene_names)))
         for names, job in jobs:
             names = [name for name in names if name in methods]
@@ -238,34 +272,54 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
             reports, cached = job()
             wall = time.perf_counter() - began
             for name in names:
-                row = {"seed": int(seed), "wall_s": wall, "cached": bool(cached), **json.loads(json.dumps(reports[name]))}
+                row = {
+                    "seed": int(seed),
+                    "wall_s": wall,
+                    "cached": bool(cached),
+                    **json.loads(json.dumps(reports[name])),
+                }
                 if "train_s" not in row:  # retrieval and PoseNet: what computing them took (once)
                     row["train_s"] = runs[name][0]["train_s"] if cached else wall
                 runs[name].append(row)
             if log:
                 average = reports[names[0]]["average"]
-                log(f"seed {seed} {', '.join(METHOD_LABELS[n] for n in names)}: {wall:.0f} s"
+                log(
+                    f"seed {seed} {', '.join(METHOD_LABELS[n] for n in names)}: {wall:.0f} s"
                     f"{' (cached run)' if cached else ''}; average {average['median_position_m']:.3f} m / "
-                    f"{average['median_orientation_deg']:.2f}°")
-    return {"preset": preset, "quick": bool(quick), "seeds": [int(s) for s in seeds], "scene_names": scene_names,
-            "scene_extent_m": scene_extents(train_labels),
-            "methods": list(methods), "labels": {m: METHOD_LABELS[m] for m in methods}, "runs": runs,
-            "summary": {m: summarise(runs[m], scene_names) for m in methods},
-            "wall_s": time.perf_counter() - start, "machine": _machine({})}
+                    f"{average['median_orientation_deg']:.2f}°"
+                )
+    return {
+        "preset": preset,
+        "quick": bool(quick),
+        "seeds": [int(s) for s in seeds],
+        "scene_names": scene_names,
+        "scene_extent_m": scene_extents(train_labels),
+        "methods": list(methods),
+        "labels": {m: METHOD_LABELS[m] for m in methods},
+        "runs": runs,
+        "summary": {m: summarise(runs[m], scene_names) for m in methods},
+        "wall_s": time.perf_counter() - start,
+        "machine": _machine({}),
+    }
 
 
 def _spread(values) -> dict:
     values = np.asarray(values, dtype=np.float64)
-    return {"mean": float(values.mean()), "std": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
-            "min": float(values.min()), "max": float(values.max())}
+    return {
+        "mean": float(values.mean()),
+        "std": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
+        "min": float(values.min()),
+        "max": float(values.max()),
+    }
 
 
 def summarise(method_runs: list[dict], scene_names) -> dict:
     """Mean / std / min / max over seeds of every statistic, per scene, averaged and overall."""
     summary = {"scenes": {}, "seeds": len(method_runs)}
     for name in scene_names:
-        summary["scenes"][name] = {key: _spread([run["scenes"][name][key] for run in method_runs])
-                                   for key in STATISTICS}
+        summary["scenes"][name] = {
+            key: _spread([run["scenes"][name][key] for run in method_runs]) for key in STATISTICS
+        }
     for part in ("average", "overall"):
         summary[part] = {key: _spread([run[part][key] for run in method_runs]) for key in STATISTICS}
     summary["wall_s"] = _spread([run["wall_s"] for run in method_runs])
@@ -286,12 +340,19 @@ def format_accuracy(study: dict) -> str:
     scenes, summary = study["scene_names"], study["summary"]
     width = max(len(label) for label in study["labels"].values()) + 2
     column = max(13, max(len(name) for name in scenes) + 2)
-    header = f"{'method':<{width}}" + "".join(f"{name:>{column}}" for name in scenes) + f"{'average':>{column}}" \
+    header = (
+        f"{'method':<{width}}"
+        + "".join(f"{name:>{column}}" for name in scenes)
+        + f"{'average':>{column}}"
         + f"{'scene acc':>10}{'train s':>9}"
+    )
     seeds = len(study["seeds"])
-    lines = [f"median position m / orientation ° on held-out sequences ({study['preset']} scenes, "
-             f"{'mean over ' + str(seeds) + ' seeds' if seeds > 1 else 'seed ' + str(study['seeds'][0])}"
-             f"{', quick run: not for conclusions' if study['quick'] else ''})", header]
+    lines = [
+        f"median position m / orientation ° on held-out sequences ({study['preset']} scenes, "
+        f"{'mean over ' + str(seeds) + ' seeds' if seeds > 1 else 'seed ' + str(study['seeds'][0])}"
+        f"{', quick run: not for conclusions' if study['quick'] else ''})",
+        header,
+    ]
     tables = [False, True] if seeds > 1 else [False]
     for spread in tables:
         if spread:
@@ -299,7 +360,8 @@ def format_accuracy(study: dict) -> str:
         for method in study["methods"]:
             values = summary[method]
             line = f"{study['labels'][method]:<{width}}" + "".join(
-                f"{_cell(values['scenes'][name], spread):>{column}}" for name in scenes)
+                f"{_cell(values['scenes'][name], spread):>{column}}" for name in scenes
+            )
             line += f"{_cell(values['average'], spread):>{column}}"
             accuracy = values["average"]["scene_accuracy"]["std" if spread else "mean"]
             line += f"{accuracy:>10.3f}{values['train_s']['mean']:>9.0f}"
@@ -311,16 +373,29 @@ def format_accuracy(study: dict) -> str:
     for method in study["methods"]:
         overall = summary[method]["overall"]
         lines.append(f"{study['labels'][method]:<{width}}" + "".join(f"{overall[n]['mean']:>11.3f}" for n in names))
-    lines.append("* told the scene of each test image (one model per scene), so its scene accuracy is 1 by "
-                 "construction")
-    lines.append("train s: training time on this machine (Transformers: from each run's log, also when the run "
-                 "came from the cache; PoseNet: training and evaluation of all scenes; retrieval: describing and "
-                 "searching)")
-    cached = sum(run["cached"] for method in study["methods"] for run in study["runs"][method]
-                 if method == "ms_transformer" or method.startswith("c2f_"))
-    lines.append(f"study wall time {study['wall_s'] / 60:.1f} min on {study['machine']['threads']} thread(s)"
-                 + (f"; {cached} Transformer run(s) came from the cache (their training time is under "
-                    "'train s', not in the wall time)" if cached else ""))
+    lines.append(
+        "* told the scene of each test image (one model per scene), so its scene accuracy is 1 by construction"
+    )
+    lines.append(
+        "train s: training time on this machine (Transformers: from each run's log, also when the run "
+        "came from the cache; PoseNet: training and evaluation of all scenes; retrieval: describing and "
+        "searching)"
+    )
+    cached = sum(
+        run["cached"]
+        for method in study["methods"]
+        for run in study["runs"][method]
+        if method == "ms_transformer" or method.startswith("c2f_")
+    )
+    lines.append(
+        f"study wall time {study['wall_s'] / 60:.1f} min on {study['machine']['threads']} thread(s)"
+        + (
+            f"; {cached} Transformer run(s) came from the cache (their training time is under "
+            "'train s', not in the wall time)"
+            if cached
+            else ""
+        )
+    )
     return "\n".join(lines)
 
 
@@ -331,6 +406,5 @@ def run_accuracy(out=None, quick: bool = False, repeats: int = 1, preset: str = 
     study = accuracy_study(preset, seeds=tuple(range(repeats)), quick=quick, log=log)
     if out is not None:
         path = Path(out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(study, indent=1) + "\n")
+        write_json(path, study)
     return study

@@ -1,42 +1,24 @@
 """The DETR-style Transformer each branch of c2f-MS-Transformer runs, and its positional encoding.
 
-Each branch (position, orientation) turns a backbone feature map into one embedding per scene:
-
-- the *encoder* lets every feature-map cell attend to every other cell (self-attention), so each
-  cell's descriptor takes in the whole image;
-- the *decoder* starts from zeros, one slot per scene, and lets each slot look at the encoded
-  cells (cross-attention) through a learned *scene query*. The scene queries play the role of
-  DETR's object queries: they are added to the slots as positional encodings ("query
-  positions"), so slot i asks "what does the image say about scene i?".
-
-Every layer is pre-LayerNorm (normalise, transform, add back to the residual stream), which
-trains more stably than post-norm without a warm-up; because the residual stream is never
-normalised inside the stack, the encoder and the decoder each end with one LayerNorm.
-Positional encodings are added to queries and keys of every attention, never to the values:
-where a cell is decides who it listens to, but what it passes on is its content alone.
-A consequence worth knowing: since the decoder starts from zeros, all scene slots enter the first
-decoder self-attention as the same vector, so that attention averages identical values and is a
-learned constant; its query/key projections never receive a gradient (as in DETR).
+Each branch turns a backbone feature map into one embedding per scene. The *encoder* lets every
+cell attend to every other cell; the *decoder* starts from zeros, one slot per scene, and each
+slot looks at the encoded cells through a learned *scene query*, added to it as a positional
+encoding (DETR's object queries): slot i asks "what does the image say about scene i?". Layers
+are pre-LayerNorm, so the encoder and the decoder each end with one LayerNorm. Positional
+encodings go into queries and keys, never values: where a cell is decides who it listens to,
+what it passes on is its content. Since the decoder starts from zeros, all slots enter the first
+decoder self-attention as one vector: that attention is a learned constant (as in DETR).
 
 Deviations from the authors' code (none changes the outputs for the same weights):
 
-- Batch-first tensors ``(B, N, d)`` instead of sequence-first ``(N, B, d)``.
-- Our own :class:`MultiHeadAttention` instead of ``nn.MultiheadAttention``, computed with
-  ``F.scaled_dot_product_attention`` (a fused kernel where one exists). It holds the same
-  parameters under the same names (``in_proj_weight`` 3d×d, ``in_proj_bias``, ``out_proj``), so
-  the authors' weights load unchanged.
-- Attention weights are computed only when asked for (``attention="mean"`` or ``"per_head"``),
-  as an extra matrix product beside the fused kernel: the outputs are bit-identical with and
-  without them, and nothing is spent when they are off. They are the softmax probabilities
-  before attention dropout (rows sum to 1), where ``nn.MultiheadAttention`` returns them after
-  dropout in training mode.
-- No padding masks: the authors pass DETR's ``NestedTensor`` masks, which are all False for a
-  batch of equal-sized images (the only kind their loaders produce), i.e. no masking at all.
-- Module names inside a layer say what they are (``cross_attn`` for ``multihead_attn``,
-  ``self_attn_norm`` / ``cross_attn_norm`` / ``feedforward_norm`` for ``norm1..3``,
-  ``feedforward.linear1/linear2`` for ``linear1/linear2``); ``c2f.official`` maps the keys.
-- The 2-D learned positional encoding lives here rather than in the backbone wrapper
-  (``backbone.1`` in the authors' checkpoints).
+- Batch-first ``(B, N, d)`` tensors, and our own :class:`MultiHeadAttention` on
+  ``F.scaled_dot_product_attention`` (fused where a kernel exists) with the parameters and
+  names of ``nn.MultiheadAttention``, so their weights load unchanged.
+- Attention weights only when asked for, as an extra product beside the fused kernel (outputs
+  bit-identical), taken before attention dropout (``nn.MultiheadAttention``: after).
+- No padding masks (theirs are all False for equal-sized images); module names say what they are
+  (``cross_attn``, ``self_attn_norm``, ...: ``c2f.official`` maps the keys); the 2-D learned
+  positional encoding lives here, not in the backbone wrapper.
 """
 
 import math
@@ -129,8 +111,8 @@ class MultiHeadAttention(nn.Module):
             q, k = F.linear(query, self.in_proj_weight[: 2 * d], self.in_proj_bias[: 2 * d]).chunk(2, dim=-1)
         else:
             q = F.linear(query, self.in_proj_weight[:d], self.in_proj_bias[:d])
-            k = F.linear(key, self.in_proj_weight[d: 2 * d], self.in_proj_bias[d: 2 * d])
-        v = F.linear(value, self.in_proj_weight[2 * d:], self.in_proj_bias[2 * d:])
+            k = F.linear(key, self.in_proj_weight[d : 2 * d], self.in_proj_bias[d : 2 * d])
+        v = F.linear(value, self.in_proj_weight[2 * d :], self.in_proj_bias[2 * d :])
         q, k, v = self._split_heads(q), self._split_heads(k), self._split_heads(v)
         attended = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
         batch, _, length, _ = attended.shape
@@ -219,8 +201,9 @@ class Encoder(nn.Module):
 
     def __init__(self, layers, d_model, heads, feedforward, dropout, attention_dropout):
         super().__init__()
-        self.layers = nn.ModuleList(EncoderLayer(d_model, heads, feedforward, dropout, attention_dropout)
-                                    for _ in range(layers))
+        self.layers = nn.ModuleList(
+            EncoderLayer(d_model, heads, feedforward, dropout, attention_dropout) for _ in range(layers)
+        )
         self.norm = nn.LayerNorm(d_model)
 
     def forward(self, src, pos, attention=None):
@@ -236,8 +219,9 @@ class Decoder(nn.Module):
 
     def __init__(self, layers, d_model, heads, feedforward, dropout, attention_dropout):
         super().__init__()
-        self.layers = nn.ModuleList(DecoderLayer(d_model, heads, feedforward, dropout, attention_dropout)
-                                    for _ in range(layers))
+        self.layers = nn.ModuleList(
+            DecoderLayer(d_model, heads, feedforward, dropout, attention_dropout) for _ in range(layers)
+        )
         self.norm = nn.LayerNorm(d_model)
 
     def forward(self, tgt, memory, pos, query_pos, attention=None):
@@ -262,11 +246,19 @@ class Transformer(nn.Module):
     ``attention_dropout`` (None: ``dropout``, as DETR and the authors) drops attention weights
     in training. On a CPU it is the dearest part of a training step: the fused kernel cannot
     drop, so PyTorch falls back to materialising B·H·N·N weights and drawing as many random
-    numbers (7scenes preset, batch 8: about 1.9 s of a 5.3 s step on 2 cores).
+    numbers (``python -m c2f bench train`` measures what it costs).
     """
 
-    def __init__(self, d_model=256, heads=8, encoder_layers=6, decoder_layers=6, feedforward=256, dropout=0.1,
-                 attention_dropout=None):
+    def __init__(
+        self,
+        d_model=256,
+        heads=8,
+        encoder_layers=6,
+        decoder_layers=6,
+        feedforward=256,
+        dropout=0.1,
+        attention_dropout=None,
+    ):
         super().__init__()
         self.d_model = d_model
         self.heads = heads

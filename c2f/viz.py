@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from c2f.geometry import quaternion_to_matrix
+
 
 def _pyplot():
     # imported on first use: without a display matplotlib picks the Agg backend by itself
@@ -33,12 +35,12 @@ def trajectories_figure(report_rows: dict, scene_names: list[str], max_cols: int
     cols = min(max_cols, len(names))
     rows = int(np.ceil(len(names) / cols))
     figure, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.4 * rows), squeeze=False)
-    for ax in axes.flat[len(names):]:
+    for ax in axes.flat[len(names) :]:
         ax.axis("off")
-    for ax, name in zip(axes.flat, names):
+    for ax, name in zip(axes.flat, names, strict=False):
         true, predicted = (np.asarray(a) for a in report_rows[name])
         a, b = _ground_axes(true)
-        for t, p in zip(true, predicted):
+        for t, p in zip(true, predicted, strict=True):
             ax.plot([t[a], p[a]], [t[b], p[b]], color="0.8", linewidth=0.6, zorder=1)
         ax.scatter(true[:, a], true[:, b], s=6, color="tab:green", label="true", zorder=2)
         ax.scatter(predicted[:, a], predicted[:, b], s=6, color="tab:red", label="predicted", zorder=3)
@@ -93,7 +95,7 @@ def loss_curves_figure(metrics: list[dict], window: int = 5):
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
     def draw(ax, keys):
-        for colour, key in zip(colours, keys):
+        for colour, key in zip(colours, keys, strict=False):
             values = [m[key] for m in records]
             ax.plot(steps, values, color=colour, linewidth=0.6, alpha=0.4)
             ax.plot(steps, _smoothed(values, window), color=colour, linewidth=1.8, label=key)
@@ -103,8 +105,11 @@ def loss_curves_figure(metrics: list[dict], window: int = 5):
 
     draw(left, ["total", "pose"])
     left.set_ylabel("loss")
-    terms = [k for k in ("position", "orientation", "scene_nll", "position_cluster_nll", "orientation_cluster_nll")
-             if k in records[0] and any(m[k] > 0 for m in records)]
+    terms = [
+        k
+        for k in ("position", "orientation", "scene_nll", "position_cluster_nll", "orientation_cluster_nll")
+        if k in records[0] and any(m[k] > 0 for m in records)
+    ]
     draw(middle, terms)
     middle.set_yscale("log")
     middle.set_ylabel("term (position in m)")
@@ -121,7 +126,7 @@ def image_grid_figure(images: list, titles: list[str] | None = None, cols: int =
     figure, axes = plt.subplots(rows, cols, figsize=(size * cols, size * 0.8 * rows), squeeze=False)
     for ax in axes.flat:
         ax.axis("off")
-    for i, (ax, image) in enumerate(zip(axes.flat, images)):
+    for i, (ax, image) in enumerate(zip(axes.flat, images, strict=False)):
         ax.imshow(image)
         if titles:
             ax.set_title(titles[i], fontsize=8)
@@ -135,12 +140,13 @@ def frustum_lines(position, quaternion, camera: dict, scale: float) -> list[np.n
     ``quaternion`` is camera-to-world; ``camera`` has ``width, height, fx, fy, cx, cy``. The
     camera looks along its +z axis (OpenCV frame: x right, y down).
     """
-    from c2f.geometry import quaternion_to_matrix
 
     rotation = quaternion_to_matrix(quaternion)
     corners_px = [(0, 0), (camera["width"], 0), (camera["width"], camera["height"]), (0, camera["height"])]
-    corners = np.array([[(u - camera["cx"]) / camera["fx"], (v - camera["cy"]) / camera["fy"], 1.0]
-                        for u, v in corners_px]) * scale
+    corners = (
+        np.array([[(u - camera["cx"]) / camera["fx"], (v - camera["cy"]) / camera["fy"], 1.0] for u, v in corners_px])
+        * scale
+    )
     world = corners @ rotation.T + np.asarray(position)
     centre = np.asarray(position)
     lines = [np.stack([centre, c]) for c in world]
@@ -148,8 +154,15 @@ def frustum_lines(position, quaternion, camera: dict, scale: float) -> list[np.n
     return lines
 
 
-def camera_trajectories_figure(positions: np.ndarray, quaternions: np.ndarray, sequences: list[str],
-                               camera: dict, title: str = "", frustum_every: int = 12, frustum_scale=None):
+def camera_trajectories_figure(
+    positions: np.ndarray,
+    quaternions: np.ndarray,
+    sequences: list[str],
+    camera: dict,
+    title: str = "",
+    frustum_every: int = 12,
+    frustum_scale=None,
+):
     """A scene's camera trajectories in 3-D and top-down, one colour per sequence, with frustums."""
     plt = _pyplot()
     positions = np.asarray(positions)
@@ -191,8 +204,15 @@ def clusters_figure(positions: np.ndarray, cluster_ids: np.ndarray, centroids: n
     figure, ax = plt.subplots(figsize=(4.2, 3.8))
     ax.scatter(positions[:, a], positions[:, b], c=cluster_ids, cmap="tab10", s=8, vmin=0, vmax=9)
     if len(centroids):
-        ax.scatter(np.asarray(centroids)[:, a], np.asarray(centroids)[:, b], marker="x", s=120, color="black",
-                   linewidths=2.5, label="centroids")
+        ax.scatter(
+            np.asarray(centroids)[:, a],
+            np.asarray(centroids)[:, b],
+            marker="x",
+            s=120,
+            color="black",
+            linewidths=2.5,
+            label="centroids",
+        )
         ax.legend(fontsize=8)
     ax.set_xlabel("xyz"[a] + " (m)")
     ax.set_ylabel("xyz"[b] + " (m)")

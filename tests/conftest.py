@@ -1,8 +1,12 @@
-"""Shared test fixtures: where the reference material lives."""
+"""Shared test fixtures and helpers: where the reference material lives, small data and models."""
 
 from pathlib import Path
 
 import pytest
+import torch
+from torch import nn
+
+from c2f.model import C2FMSTransformer, ModelConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = REPO_ROOT.parent / "shared" / "reference"
@@ -20,17 +24,76 @@ def reference_dir() -> Path:
 def mini_data(tmp_path_factory) -> Path:
     """A very small rendered data set (2 scenes × 2 sequences × 8 frames, 64×48), shared by the
     training and evaluation tests. One sequence per scene is held out for test."""
-    from c2f.data.synthetic import render_dataset
+    from c2f.data.synthetic import render_dataset  # the renderer only when a test asks for data
 
     out = tmp_path_factory.mktemp("mini") / "data"
-    return render_dataset(out, preset="tiny", seed=3, num_scenes=2, sequences=2, frames=8,
-                          width=64, height=48, photometric=False)
+    return render_dataset(
+        out, preset="tiny", seed=3, num_scenes=2, sequences=2, frames=8, width=64, height=48, photometric=False
+    )
 
 
 def tiny_overrides(**extra) -> list[str]:
     """``--set`` overrides that make the tiny preset fit the mini data and run in seconds."""
-    values = {"resize": 48, "crop": 48, "batch_size": 2, "epochs": 2, "log_every": 1, "progress": False,
-              "model.pretrained_backbone": False, "model.d_model": 32, "model.feedforward": 32,
-              "model.head_hidden": 32, "model.position_clusters": 2, "model.orientation_clusters": 2}
+    values = {
+        "resize": 48,
+        "crop": 48,
+        "batch_size": 2,
+        "epochs": 2,
+        "log_every": 1,
+        "progress": False,
+        "model.pretrained_backbone": False,
+        "model.d_model": 32,
+        "model.feedforward": 32,
+        "model.head_hidden": 32,
+        "model.position_clusters": 2,
+        "model.orientation_clusters": 2,
+    }
     values.update(extra)
     return [f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in values.items()]
+
+
+SMALL_MODEL = {
+    "num_scenes": 3,
+    "position_clusters": 2,
+    "orientation_clusters": 2,
+    "d_model": 32,
+    "heads": 4,
+    "feedforward": 32,
+    "head_hidden": 32,
+    "position_encoder_layers": 1,
+    "position_decoder_layers": 1,
+    "orientation_encoder_layers": 1,
+    "orientation_decoder_layers": 1,
+}
+
+
+def model_with_batch_statistics(backbone="efficientnet-b0", **config) -> C2FMSTransformer:
+    """A small model (``SMALL_MODEL`` with ``config`` changes) in eval mode whose BatchNorms hold
+    the running statistics of one real batch (γ and β random too), and random centroids.
+
+    With the initial statistics (mean 0, variance 1) an untrained EfficientNet in eval mode
+    shrinks its activations by orders of magnitude per block (reduction_4 ~ 1e-9): every cell,
+    and so every scene embedding, would look alike, and a test comparing two computations of
+    the outputs would prove nothing.
+    """
+    torch.manual_seed(0)
+    model = C2FMSTransformer(ModelConfig(**{**SMALL_MODEL, "backbone": backbone, **config}))
+    norms = [module for module in model.modules() if isinstance(module, nn.BatchNorm2d)]
+    for norm in norms:
+        norm.momentum = 1.0  # one training batch sets the running statistics
+        with torch.no_grad():
+            norm.weight.uniform_(0.5, 1.5)
+            norm.bias.uniform_(-0.2, 0.2)
+    scenes, kx, kq = model.config.num_scenes, model.config.position_clusters, model.config.orientation_clusters
+    ids = torch.zeros(4, dtype=torch.long)
+    with torch.no_grad():
+        model.train()(
+            torch.randn(4, 3, 64, 64) * 2 + 0.5,
+            scene=ids,
+            position_cluster=ids if kx else None,
+            orientation_cluster=ids if kq else None,
+        )
+    for norm in norms:
+        norm.momentum = 0.1  # PyTorch's default again
+    model.set_centroids(torch.randn(scenes, kx, 3), torch.randn(scenes, kq, 4))
+    return model.eval()

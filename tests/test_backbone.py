@@ -47,7 +47,7 @@ def _past_block_10(key):
 def test_b0_reproduces_the_authors_endpoints():
     official = _official()
     body = {
-        key[len("backbone.0.body."):]: value
+        key[len("backbone.0.body.") :]: value
         for key, value in official["state_dict"].items()
         if key.startswith("backbone.0.body.")
     }
@@ -129,13 +129,15 @@ def test_dynamic_padding_equals_efficientnet_pytorch_static_224_padding(height, 
         return hook
 
     for run, size in (("224", (224, 224)), ("other", (height, width))):
-        handles = [m.register_forward_pre_hook(record(run)) for m in model.modules() if isinstance(m, SamePaddingConv2d)]
+        handles = [
+            m.register_forward_pre_hook(record(run)) for m in model.modules() if isinstance(m, SamePaddingConv2d)
+        ]
         with torch.no_grad():
             model(torch.randn(1, 3, *size))
         for handle in handles:
             handle.remove()
     assert len(seen["224"]) == len(seen["other"]) > 0
-    for (conv, size_224), (_, size) in zip(seen["224"], seen["other"]):
+    for (conv, size_224), (_, size) in zip(seen["224"], seen["other"], strict=True):
         k, s = conv.kernel_size[0], conv.stride[0]
         assert same_padding(size_224[0], k, s) == same_padding(size[0], k, s)
         assert same_padding(size_224[1], k, s) == same_padding(size[1], k, s)

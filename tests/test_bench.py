@@ -9,15 +9,26 @@ import math
 
 import pytest
 import torch
+from conftest import SMALL_MODEL as SMALL_MODEL_CONFIG
+from conftest import model_with_batch_statistics
 
-from c2f.bench import (LATENCY_ROW_FIELDS, QUICK_LATENCY, bf16_supported, format_latency, format_train,
-                       latency_study, pose_difference, run_latency, train_study, train_throughput)
+from c2f.bench import (
+    LATENCY_ROW_FIELDS,
+    QUICK_LATENCY,
+    bf16_supported,
+    format_latency,
+    format_train,
+    latency_study,
+    pose_difference,
+    run_latency,
+    train_study,
+    train_throughput,
+)
 from c2f.geometry import orientation_error_deg
-from c2f.model import C2FMSTransformer, ModelConfig
+from c2f.inference import prepare_for_inference
 
-SMALL_MODEL = {"d_model": 32, "heads": 4, "feedforward": 32, "head_hidden": 32, "position_encoder_layers": 1,
-               "position_decoder_layers": 1, "orientation_encoder_layers": 1, "orientation_decoder_layers": 1,
-               "position_clusters": 2, "orientation_clusters": 2}
+# The small model's settings as overrides of a preset's model (the preset keeps its scene count).
+SMALL_MODEL = {name: value for name, value in SMALL_MODEL_CONFIG.items() if name != "num_scenes"}
 
 
 @pytest.fixture(autouse=True)
@@ -29,29 +40,13 @@ def one_thread():
     torch.set_num_threads(previous)
 
 
-def small_model():
-    """A small model whose BatchNorm statistics come from a real batch (eval features are not ~0)."""
-    torch.manual_seed(0)
-    model = C2FMSTransformer(ModelConfig(num_scenes=3, backbone="efficientnet-lite0", **SMALL_MODEL))
-    for module in model.modules():
-        if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
-            module.momentum = 1.0
-    with torch.no_grad():
-        model.train()(torch.randn(4, 3, 64, 64), scene=torch.zeros(4), position_cluster=torch.zeros(4),
-                      orientation_cluster=torch.zeros(4))
-    model.set_centroids(torch.randn(3, 2, 3), torch.randn(3, 2, 4))
-    return model.eval()
-
-
 def test_bf16_supported_is_a_bool_and_false_for_unknown_devices():
     assert isinstance(bf16_supported("cpu"), bool)
     assert bf16_supported("meta") is False
 
 
 def test_pose_difference_is_zero_for_float32_and_matches_its_own_definition():
-    from c2f.inference import prepare_for_inference
-
-    model = small_model()
+    model = model_with_batch_statistics("efficientnet-lite0")
     images = torch.randn(4, 3, 64, 64, generator=torch.Generator().manual_seed(1))
     # Same dtype: the prepared model differs only by rounding (folded BatchNorm).
     same = pose_difference(model, images, dtype=torch.float32)
@@ -77,7 +72,8 @@ def test_quick_latency_study_has_every_field_for_every_row(tmp_path):
     saved = json.loads((tmp_path / "latency.json").read_text())
     assert saved["rows"] == json.loads(json.dumps(study["rows"]))
     assert [(row["layers"], row["scenes"]) for row in saved["rows"]] == [
-        (layers, scenes) for layers in QUICK_LATENCY["layer_counts"] for scenes in QUICK_LATENCY["scene_counts"]]
+        (layers, scenes) for layers in QUICK_LATENCY["layer_counts"] for scenes in QUICK_LATENCY["scene_counts"]
+    ]
     with_bf16 = saved["machine"]["bf16_gflops"] is not None
     assert with_bf16 == bf16_supported("cpu")
     for row in saved["rows"]:
@@ -96,8 +92,9 @@ def test_quick_latency_study_has_every_field_for_every_row(tmp_path):
 
 
 def test_latency_study_without_bf16_keeps_the_fields():
-    study = latency_study(scene_counts=(2,), layer_counts=(1,), repeats=1, image_size=64, log=None, bf16=False,
-                          threads=2)
+    study = latency_study(
+        scene_counts=(2,), layer_counts=(1,), repeats=1, image_size=64, log=None, bf16=False, threads=2
+    )
     (row,) = study["rows"]
     assert set(LATENCY_ROW_FIELDS) <= set(row) and row["bf16_ms"] is None and row["paper_size_mb"] is None
     assert torch.get_num_threads() == 1  # restored to the fixture's setting
@@ -106,8 +103,15 @@ def test_latency_study_without_bf16_keeps_the_fields():
 def test_train_throughput_is_positive_and_finite():
     rate = train_throughput("tiny", steps=1, batch_size=2, warmup=1, model_overrides=SMALL_MODEL)
     assert math.isfinite(rate) and rate > 0
-    study = train_study(presets=("tiny",), steps=1, batch_size=2, warmup=0, bf16=bf16_supported("cpu"),
-                        model_overrides=SMALL_MODEL, log=None)
+    study = train_study(
+        presets=("tiny",),
+        steps=1,
+        batch_size=2,
+        warmup=0,
+        bf16=bf16_supported("cpu"),
+        model_overrides=SMALL_MODEL,
+        log=None,
+    )
     assert [row["attention_dropout"] for row in study["rows"]] == [None, 0.0]
     row = study["rows"][0]
     assert row["crop"] == 96 and row["fp32_images_per_s"] > 0

@@ -28,13 +28,17 @@ def write_split(root, scene, name, rows, images=True):
 
 
 def make_scene(root, scene, train, test, images=True):
-    return (write_split(root, scene, "dataset_train.txt", train, images),
-            write_split(root, scene, "dataset_test.txt", test, images))
+    return (
+        write_split(root, scene, "dataset_train.txt", train, images),
+        write_split(root, scene, "dataset_test.txt", test, images),
+    )
 
 
-TRAIN = [("seq2/frame00002.png", [1, 2, 3, 2.0, 0, 0, 0]),
-         ("seq1/frame00001.png", [-4, 5.5, 6, 0.6, 0.8, 0, 0]),
-         ("seq1/frame00003.png", [7, 8, 9, 0.5, -0.5, 0.5, -0.5])]
+TRAIN = [
+    ("seq2/frame00002.png", [1, 2, 3, 2.0, 0, 0, 0]),
+    ("seq1/frame00001.png", [-4, 5.5, 6, 0.6, 0.8, 0, 0]),
+    ("seq1/frame00003.png", [7, 8, 9, 0.5, -0.5, 0.5, -0.5]),
+]
 TEST = [("seq3/frame00001.png", [0, 0, 0, -0.0001, 0.3, 0.4, 0.0])]
 
 
@@ -54,7 +58,7 @@ def test_rows_copy_positions_and_normalised_file_quaternions(tmp_path):
 def test_header_is_skipped_and_file_order_kept(tmp_path):
     make_scene(tmp_path, "ShopFacade", TRAIN, TEST)
     labels = prepare_cambridge(tmp_path)
-    assert list(zip(labels.scene, labels.split, labels.seq, labels.img_path)) == [
+    assert list(zip(labels.scene, labels.split, labels.seq, labels.img_path, strict=True)) == [
         ("ShopFacade", "train", "seq2", "ShopFacade/seq2/frame00002.png"),
         ("ShopFacade", "train", "seq1", "ShopFacade/seq1/frame00001.png"),
         ("ShopFacade", "train", "seq1", "ShopFacade/seq1/frame00003.png"),
@@ -76,8 +80,12 @@ def test_scenes_are_found_sorted_or_picked(tmp_path):
 
 
 def test_street_style_folder_names_become_seq(tmp_path):
-    make_scene(tmp_path, "Street", [("img_east/image1_000001.png", [1, 2, 3, 1, 0, 0, 0])],
-               [("img/image2_000001.png", [1, 2, 3, 1.9, 0, 0, 0])])
+    make_scene(
+        tmp_path,
+        "Street",
+        [("img_east/image1_000001.png", [1, 2, 3, 1, 0, 0, 0])],
+        [("img/image2_000001.png", [1, 2, 3, 1.9, 0, 0, 0])],
+    )
     labels = prepare_cambridge(tmp_path)
     assert labels.seq == ["img_east", "img"]
     assert labels.img_path == ["Street/img_east/image1_000001.png", "Street/img/image2_000001.png"]
@@ -99,16 +107,19 @@ def _error_for_row(tmp_path, row_text) -> tuple[str, str]:
     return str(error.value), str(train)
 
 
-@pytest.mark.parametrize("row_text, expected", [
-    ("seq1/frame00001.png 1 2 3 1 0 0", "7 fields, expected 8"),
-    ("seq1/frame00001.png 1 2 3 1 0 0 0 0", "9 fields, expected 8"),
-    ("seq1/frame00001.png 1 two 3 1 0 0 0", "field 'Y': 'two' is not a number"),
-    ("seq1/frame00001.png 1 2 nan 1 0 0 0", "field 'Z': 'nan' is not finite"),
-    ("seq1/frame00001.png 1 2 3 1 inf 0 0", "field 'P': 'inf' is not finite"),
-    ("seq1/frame00001.png 1 2 3 0 0 0 0", "zero-norm quaternion"),
-    ("frame00001.png 1 2 3 1 0 0 0", "field 'ImageFile'"),
-    ("seq9/missing.png 1 2 3 1 0 0 0", "missing.png not found"),
-])
+@pytest.mark.parametrize(
+    "row_text, expected",
+    [
+        ("seq1/frame00001.png 1 2 3 1 0 0", "7 fields, expected 8"),
+        ("seq1/frame00001.png 1 2 3 1 0 0 0 0", "9 fields, expected 8"),
+        ("seq1/frame00001.png 1 two 3 1 0 0 0", "field 'Y': 'two' is not a number"),
+        ("seq1/frame00001.png 1 2 nan 1 0 0 0", "field 'Z': 'nan' is not finite"),
+        ("seq1/frame00001.png 1 2 3 1 inf 0 0", "field 'P': 'inf' is not finite"),
+        ("seq1/frame00001.png 1 2 3 0 0 0 0", "zero-norm quaternion"),
+        ("frame00001.png 1 2 3 1 0 0 0", "field 'ImageFile'"),
+        ("seq9/missing.png 1 2 3 1 0 0 0", "missing.png not found"),
+    ],
+)
 def test_bad_row_names_file_line_and_field(tmp_path, row_text, expected):
     message, path = _error_for_row(tmp_path, row_text)
     assert f"{path}, line 6" in message and expected in message
@@ -160,18 +171,23 @@ def _rows(path, count):
 @pytest.mark.parametrize("scene", ["KingsCollege", "Street"])
 def test_output_has_the_form_of_the_authors_csv(tmp_path, reference_dir, scene):
     """Write the authors' first rows back as dataset files; we produce their rows again."""
-    reference = {split: _rows(reference_dir / "labels" / f"cambridge_{scene}_{split}.csv", 2)
-                 for split in ("train", "test")}
+    reference = {
+        split: _rows(reference_dir / "labels" / f"cambridge_{scene}_{split}.csv", 2) for split in ("train", "test")
+    }
     for split, rows in reference.items():
-        file_rows = [(row["img_path"].split("/", 1)[1],
-                      [float(row[k]) for k in ("t1", "t2", "t3", "q1", "q2", "q3", "q4")]) for row in rows]
+        file_rows = [
+            (row["img_path"].split("/", 1)[1], [float(row[k]) for k in ("t1", "t2", "t3", "q1", "q2", "q3", "q4")])
+            for row in rows
+        ]
         write_split(tmp_path, scene, f"dataset_{split}.txt", file_rows)
     labels = prepare_cambridge(tmp_path)
     expected = reference["train"] + reference["test"]
-    assert [[labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]] for i in range(4)] == \
-        [[row["scene"], row["split"], row["seq"], row["img_path"]] for row in expected]
+    assert [[labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]] for i in range(4)] == [
+        [row["scene"], row["split"], row["seq"], row["img_path"]] for row in expected
+    ]
     position = np.array([[float(row[k]) for k in ("t1", "t2", "t3")] for row in expected])
     quaternion = np.array([[float(row[k]) for k in ("q1", "q2", "q3", "q4")] for row in expected])
     np.testing.assert_allclose(labels.position, position, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(labels.orientation, quaternion / np.linalg.norm(quaternion, axis=1, keepdims=True),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        labels.orientation, quaternion / np.linalg.norm(quaternion, axis=1, keepdims=True), atol=1e-12
+    )

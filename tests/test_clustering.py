@@ -9,8 +9,15 @@ from c2f.errors import C2FError
 
 def make_labels(positions, quaternions, scenes, splits=None):
     n = len(positions)
-    return Labels(list(scenes), list(splits or ["train"] * n), ["seq-01"] * n,
-                  [f"img{i}.png" for i in range(n)], positions, quaternions, "test.csv")
+    return Labels(
+        list(scenes),
+        list(splits or ["train"] * n),
+        ["seq-01"] * n,
+        [f"img{i}.png" for i in range(n)],
+        positions,
+        quaternions,
+        "test.csv",
+    )
 
 
 def test_two_blobs_are_found_per_scene():
@@ -32,7 +39,7 @@ def test_two_blobs_are_found_per_scene():
     position_ids, _ = assign_clusters(labels, centroids)
     # each blob of 30 rows lands in one cluster, the two blobs of a scene in different ones
     for blob in range(4):
-        assert len(set(position_ids[blob * 30:(blob + 1) * 30])) == 1
+        assert len(set(position_ids[blob * 30 : (blob + 1) * 30])) == 1
     assert position_ids[0] != position_ids[30] and position_ids[60] != position_ids[90]
 
 
@@ -89,7 +96,7 @@ def test_save_load_round_trip_without_pickle(tmp_path):
         assert loaded.scene_names == centroids.scene_names
         np.testing.assert_array_equal(loaded.position, centroids.position)
         np.testing.assert_array_equal(loaded.orientation, centroids.orientation)
-    (tmp_path / "bad.json").write_text("{\"position\": 1}")
+    (tmp_path / "bad.json").write_text('{"position": 1}')
     with pytest.raises(C2FError, match="bad.json"):
         Centroids.load(tmp_path / "bad.json")
     with pytest.raises(C2FError, match="pkl"):
@@ -99,11 +106,17 @@ def test_save_load_round_trip_without_pickle(tmp_path):
 def test_quantisation_error_on_the_authors_labels(reference_dir):
     """The reference README's medians: chess 0.81 → 0.30 m, heads 0.41 → 0.12 m,
     King's College 28.8 → 5.8 m, Shop Facade 10.8 → 2.5 m for K = 1 → 8."""
-    files = ["7scenes_chess_train.csv", "7scenes_heads_train.csv",
-             "cambridge_KingsCollege_train.csv", "cambridge_ShopFacade_train.csv"]
+    files = [
+        "7scenes_chess_train.csv",
+        "7scenes_heads_train.csv",
+        "cambridge_KingsCollege_train.csv",
+        "cambridge_ShopFacade_train.csv",
+    ]
     labels = Labels.concatenate([read_labels(reference_dir / "labels" / f) for f in files])
-    expected = {1: {"chess": 0.81, "heads": 0.41, "KingsCollege": 28.8, "ShopFacade": 10.8},
-                8: {"chess": 0.30, "heads": 0.12, "KingsCollege": 5.8, "ShopFacade": 2.5}}
+    expected = {
+        1: {"chess": 0.81, "heads": 0.41, "KingsCollege": 28.8, "ShopFacade": 10.8},
+        8: {"chess": 0.30, "heads": 0.12, "KingsCollege": 5.8, "ShopFacade": 2.5},
+    }
     for k, medians in expected.items():
         centroids = fit_centroids(labels, k, k)
         position, orientation = quantisation_error(labels, centroids)
@@ -114,8 +127,10 @@ def test_quantisation_error_on_the_authors_labels(reference_dir):
             assert got == pytest.approx(median, abs=0.01 if median < 1 else 0.1), scene
 
 
-@pytest.mark.parametrize("name, kx, kq, opposite", [("7scenes_redkitchen_train.csv", 1, 2, 46),
-                                                     ("cambridge_StMarysChurch_train.csv", 4, 4, 45)])
+@pytest.mark.parametrize(
+    "name, kx, kq, opposite",
+    [("7scenes_redkitchen_train.csv", 1, 2, 46), ("cambridge_StMarysChurch_train.csv", 4, 4, 45)],
+)
 def test_orientation_targets_lie_on_their_centroids_hemisphere(reference_dir, name, kx, kq, opposite):
     """With the authors' K per data set; their raw labels put ``opposite`` rows on the far side."""
     labels = read_labels(reference_dir / "labels" / name)
@@ -134,8 +149,9 @@ def test_orientation_targets_do_not_depend_on_the_label_sign():
     quaternions = g.random_quaternions(60, rng)
     quaternions[:3] = [[0.0, 0.6, -0.8, 0.0], [0.0, 0.0, -1.0, 0.0], [0.5, -0.5, 0.5, -0.5]]  # w = 0 ties
     labels = make_labels(rng.normal(size=(60, 3)), quaternions, ["a"] * 30 + ["b"] * 30)
-    negated = make_labels(labels.position, labels.orientation * np.where(np.arange(60) % 3 == 0, -1, 1)[:, None],
-                          labels.scene)
+    negated = make_labels(
+        labels.position, labels.orientation * np.where(np.arange(60) % 3 == 0, -1, 1)[:, None], labels.scene
+    )
     for k in (0, 3):
         centroids = fit_centroids(labels, k, k)
         np.testing.assert_array_equal(fit_centroids(negated, k, k).orientation, centroids.orientation)

@@ -8,12 +8,24 @@ import pytest
 import torch
 
 from c2f import geometry as g
-from c2f.clustering import Centroids
+from c2f.clustering import Centroids, cluster_targets
 from c2f.data import dataset as ds
-from c2f.data.dataset import (IMAGENET_MEAN, IMAGENET_STD, ColorJitter, EqualizedSceneSampler, PoseDataset,
-                              PoseTransform, adjust_contrast, adjust_hue, adjust_saturation, center_crop,
-                              denormalize, equalized_indices, normalize, random_crop, resize_shorter_side,
-                              resized_size)
+from c2f.data.dataset import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    ColorJitter,
+    PoseDataset,
+    PoseTransform,
+    adjust_contrast,
+    adjust_hue,
+    adjust_saturation,
+    center_crop,
+    denormalize,
+    normalize,
+    random_crop,
+    resize_shorter_side,
+    resized_size,
+)
 from c2f.data.labels import Labels, read_labels, write_labels
 from c2f.errors import C2FError
 
@@ -38,8 +50,15 @@ def data(tmp_path):
         cv2.imwrite(str(root / path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         images.append(rgb)
         paths.append(path)
-    labels = Labels(scenes, ["train", "train", "test", "train", "train", "test"], ["seq-01"] * 6, paths,
-                    rng.normal(0, 1, (6, 3)), g.random_quaternions(6, rng), "made-up")
+    labels = Labels(
+        scenes,
+        ["train", "train", "test", "train", "train", "test"],
+        ["seq-01"] * 6,
+        paths,
+        rng.normal(0, 1, (6, 3)),
+        g.random_quaternions(6, rng),
+        "made-up",
+    )
     csv_path = write_labels(labels, tmp_path / "labels.csv")
     return {"root": root, "csv": csv_path, "images": images, "labels": read_labels(csv_path)}
 
@@ -50,6 +69,7 @@ def make_dataset(data, train=False, **options):
 
 
 # ----------------------------------------------------------------------------- items
+
 
 def test_item_shapes_dtypes_and_values(data):
     dataset = make_dataset(data)
@@ -109,14 +129,16 @@ def test_images_are_rgb_and_grey_files_become_three_channels(tmp_path):
     red_bgr[..., 2] = 255  # OpenCV writes BGR
     cv2.imwrite(str(root / "red.png"), red_bgr)
     cv2.imwrite(str(root / "grey.png"), np.full((8, 8), 77, np.uint8))
-    labels = Labels(["s", "s"], ["test", "test"], ["q", "q"], ["red.png", "grey.png"],
-                    np.zeros((2, 3)), [[1, 0, 0, 0]] * 2, "t.csv")
+    labels = Labels(
+        ["s", "s"], ["test", "test"], ["q", "q"], ["red.png", "grey.png"], np.zeros((2, 3)), [[1, 0, 0, 0]] * 2, "t.csv"
+    )
     dataset = PoseDataset(labels, root, train=False, resize=8, crop=8)
     assert (denormalize(dataset[0]["image"]) == [255, 0, 0]).all()
     assert (denormalize(dataset[1]["image"]) == 77).all()
 
 
 # ----------------------------------------------------------------------------- normalisation
+
 
 def test_normalisation_uses_imagenet_statistics_and_denormalize_inverts_it():
     rng = np.random.default_rng(1)
@@ -133,6 +155,7 @@ def test_normalisation_uses_imagenet_statistics_and_denormalize_inverts_it():
 
 
 # ----------------------------------------------------------------------------- geometry of the transforms
+
 
 def test_resize_sizes_follow_torchvision():
     assert resized_size(480, 640, 256) == (256, 341)  # 7-Scenes
@@ -151,7 +174,7 @@ def test_test_transform_is_a_centre_crop_of_a_resize(data):
     assert torch.equal(transform(image), out)  # deterministic, no matter the RNG
     resized = cv2.resize(image, (32, 24), interpolation=cv2.INTER_AREA)
     top, left = 2, 6  # (24 - 20) / 2, (32 - 20) / 2
-    np.testing.assert_array_equal(denormalize(out), resized[top:top + 20, left:left + 20])
+    np.testing.assert_array_equal(denormalize(out), resized[top : top + 20, left : left + 20])
     # no resize needed: the crop alone, with torchvision's rounding ((37 - 30) / 2 = 3.5 → 4)
     image = random_image(rng, 30, 37)
     np.testing.assert_array_equal(denormalize(PoseTransform(False, 30, 30)(image)), image[:, 4:34])
@@ -170,9 +193,9 @@ def test_random_crop_is_a_window_of_the_image_and_covers_all_offsets():
     for _ in range(400):
         crop = random_crop(image, 8, generator)
         top, left = divmod(int(crop[0, 0, 0]), 12)
-        np.testing.assert_array_equal(crop, image[top:top + 8, left:left + 8])
+        np.testing.assert_array_equal(crop, image[top : top + 8, left : left + 8])
         offsets.add((top, left))
-    assert offsets == {(t, l) for t in range(3) for l in range(5)}
+    assert offsets == {(top, left) for top in range(3) for left in range(5)}
 
 
 def test_train_transform_reproducible_with_seed_and_different_across_seeds(data):
@@ -212,6 +235,7 @@ def test_zero_jitter_is_just_resize_and_random_crop():
 
 # ----------------------------------------------------------------------------- colour jitter
 
+
 def test_hue_half_turn_maps_red_to_cyan_and_matches_colorsys():
     red = np.zeros((1, 1, 3), np.float32)
     red[..., 0] = 1.0
@@ -221,7 +245,7 @@ def test_hue_half_turn_maps_red_to_cyan_and_matches_colorsys():
     rng = np.random.default_rng(5)
     pixels = rng.uniform(0, 1, (6, 5, 3)).astype(np.float32)
     shifted = adjust_hue(pixels, 0.13)
-    for rgb, out in zip(pixels.reshape(-1, 3), shifted.reshape(-1, 3)):
+    for rgb, out in zip(pixels.reshape(-1, 3), shifted.reshape(-1, 3), strict=True):
         h, s, v = colorsys.rgb_to_hsv(*rgb)
         np.testing.assert_allclose(out, colorsys.hsv_to_rgb((h + 0.13) % 1.0, s, v), atol=1e-5)
 
@@ -279,11 +303,13 @@ def test_bad_jitter_values():
 
 # ----------------------------------------------------------------------------- clusters
 
+
 def test_cluster_ids_are_the_nearest_centroids_of_the_rows_scene(data):
     rng = np.random.default_rng(8)
-    centroids = Centroids(["a_scene", "b_scene"], rng.normal(0, 1, (2, 3, 3)),
-                          g.random_quaternions(4, rng).reshape(2, 2, 4))
-    dataset = make_dataset(data, centroids=centroids)
+    centroids = Centroids(
+        ["a_scene", "b_scene"], rng.normal(0, 1, (2, 3, 3)), g.random_quaternions(4, rng).reshape(2, 2, 4)
+    )
+    dataset = make_dataset(data, targets=cluster_targets(data["labels"], centroids))
     assert dataset.scene_names == ["a_scene", "b_scene"]
     labels = data["labels"]
     for row in range(len(labels)):
@@ -296,35 +322,4 @@ def test_cluster_ids_are_the_nearest_centroids_of_the_rows_scene(data):
         assert int(item["orientation_cluster"]) == int(np.argmin(angles))
         assert int(item["scene"]) == scene
     with pytest.raises(C2FError, match="differ from the centroids"):
-        make_dataset(data, centroids=centroids, scene_names=["b_scene", "a_scene"])
-
-
-# ----------------------------------------------------------------------------- equalisation
-
-def test_equalized_indices_give_every_scene_equal_counts():
-    scene_ids = np.array([0] * 7 + [1] * 2 + [3] * 3)  # scene 2 absent: it gets nothing
-    epoch = equalized_indices(scene_ids, torch.Generator().manual_seed(0))
-    assert epoch.dtype == np.int64 and len(epoch) == 3 * 7
-    np.testing.assert_array_equal(np.bincount(scene_ids[epoch], minlength=4), [7, 7, 0, 7])
-    for scene in (0, 1, 3):
-        rows = np.nonzero(scene_ids == scene)[0]
-        counts = np.bincount(epoch, minlength=len(scene_ids))[rows]
-        assert counts.min() >= 1 and counts.max() - counts.min() <= 1  # every row, as evenly as possible
-    assert not np.array_equal(epoch, np.sort(epoch))  # shuffled
-
-
-def test_equalized_sampler_is_reproducible_and_fresh_each_epoch(data):
-    dataset = make_dataset(data)
-    sampler = EqualizedSceneSampler(dataset.scene_ids, torch.Generator().manual_seed(1))
-    assert len(sampler) == 8  # 2 scenes × 4 rows of the larger one
-    first = list(sampler)
-    assert sorted(np.bincount(dataset.scene_ids[first])) == [4, 4]
-    assert len({tuple(sampler) for _ in range(6)}) > 1  # a new draw every epoch
-    torch.manual_seed(5)
-    a = list(EqualizedSceneSampler(dataset.scene_ids))
-    torch.manual_seed(5)
-    b = list(EqualizedSceneSampler(dataset.scene_ids))
-    assert a == b
-    loader = torch.utils.data.DataLoader(dataset, batch_size=8, sampler=sampler)
-    batch = next(iter(loader))
-    assert sorted(batch["scene"].tolist()) == [0, 0, 0, 0, 1, 1, 1, 1]
+        make_dataset(data, targets=cluster_targets(data["labels"], centroids), scene_names=["b_scene", "a_scene"])

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from c2f import geometry as g
-from c2f.clustering import fit_centroids
+from c2f.clustering import cluster_targets, fit_centroids
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
 from c2f.errors import C2FError
@@ -15,6 +15,7 @@ from c2f.evaluate import (
     evaluate_model,
     format_report,
     model_centroids,
+    pose_errors,
     pose_metrics,
     predict_dataset,
     recall_name,
@@ -47,6 +48,12 @@ def test_metrics_equal_hand_computed_values():
     predicted[::2, 3:] *= -2.5
 
     report = pose_metrics(predicted, true_pose, predicted_scene, true_scene, scene_names)
+    # the per-image errors: exactly the perturbation, and what the report keeps
+    position, orientation = pose_errors(predicted, true_pose)
+    np.testing.assert_allclose(position, distances, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(orientation, angles, rtol=0, atol=1e-6)
+    assert report["position_error_m"] == position.tolist()
+    assert report["orientation_error_deg"] == orientation.tolist()
 
     a, b = report["scenes"]["a"], report["scenes"]["b"]
     assert a["images"] == 5 and b["images"] == 4
@@ -81,10 +88,20 @@ def test_non_finite_predictions_are_reported_not_averaged():
 
 def small_model(clusters: int, seed: int = 0):
     torch.manual_seed(seed)
-    config = ModelConfig(num_scenes=2, position_clusters=clusters, orientation_clusters=clusters, d_model=32,
-                         heads=4, feedforward=32, head_hidden=32, backbone="efficientnet-lite0",
-                         position_encoder_layers=1, position_decoder_layers=1, orientation_encoder_layers=1,
-                         orientation_decoder_layers=1)
+    config = ModelConfig(
+        num_scenes=2,
+        position_clusters=clusters,
+        orientation_clusters=clusters,
+        d_model=32,
+        heads=4,
+        feedforward=32,
+        head_hidden=32,
+        backbone="efficientnet-lite0",
+        position_encoder_layers=1,
+        position_decoder_layers=1,
+        orientation_encoder_layers=1,
+        orientation_decoder_layers=1,
+    )
     return C2FMSTransformer(config).eval()
 
 
@@ -94,11 +111,20 @@ def test_authors_protocol_takes_the_true_scenes_centroids_and_the_true_cluster(m
     model = small_model(2)
     centroids = fit_centroids(read_labels(mini_data / "train.csv"), 2, 2, scene_names)
     # centroids far apart, so that a different scene or cluster moves the pose by metres
-    model.set_centroids(torch.as_tensor(centroids.position * 10.0, dtype=torch.float32),
-                        torch.as_tensor(centroids.orientation, dtype=torch.float32))
+    model.set_centroids(
+        torch.as_tensor(centroids.position * 10.0, dtype=torch.float32),
+        torch.as_tensor(centroids.orientation, dtype=torch.float32),
+    )
     stored = model_centroids(model, scene_names)
-    dataset = PoseDataset(labels, mini_data, train=False, scene_names=scene_names, centroids=stored,
-                          resize=48, crop=48)
+    dataset = PoseDataset(
+        labels,
+        mini_data,
+        train=False,
+        scene_names=scene_names,
+        targets=cluster_targets(labels, stored),
+        resize=48,
+        crop=48,
+    )
     ours = predict_dataset(model, dataset, protocol="ours")
     authors = predict_dataset(model, dataset, protocol="authors")
     true_scene, true_position_cluster = ours["true_scene"], dataset.position_clusters[ours["row"]]
@@ -113,10 +139,10 @@ def test_authors_protocol_takes_the_true_scenes_centroids_and_the_true_cluster(m
     # same residual (same predicted-scene embedding), only the centroid differs
     ours_centroid = stored.position[ours["scene"], ours["position_cluster"]]
     true_centroid = stored.position[true_scene, true_position_cluster]
-    np.testing.assert_allclose(authors["pose"][:, :3] - ours["pose"][:, :3], true_centroid - ours_centroid,
-                               atol=1e-4)
-    report = evaluate_model(model, mini_data, labels, scene_names, resize=48, crop=48, progress=False,
-                            protocol="authors")
+    np.testing.assert_allclose(authors["pose"][:, :3] - ours["pose"][:, :3], true_centroid - ours_centroid, atol=1e-4)
+    report = evaluate_model(
+        model, mini_data, labels, scene_names, resize=48, crop=48, progress=False, protocol="authors"
+    )
     assert report["protocol"] == "authors"
     with pytest.raises(C2FError, match="unknown evaluation protocol 'oracle'"):
         evaluate_model(model, mini_data, labels, scene_names, protocol="oracle")
@@ -125,7 +151,11 @@ def test_authors_protocol_takes_the_true_scenes_centroids_and_the_true_cluster(m
 def test_authors_protocol_equals_ours_without_clusters(mini_data):
     labels = read_labels(mini_data / "test.csv")
     model = small_model(0)
-    reports = {protocol: evaluate_model(model, mini_data, labels, labels.scene_names, resize=48, crop=48,
-                                        progress=False, protocol=protocol) for protocol in PROTOCOLS}
+    reports = {
+        protocol: evaluate_model(
+            model, mini_data, labels, labels.scene_names, resize=48, crop=48, progress=False, protocol=protocol
+        )
+        for protocol in PROTOCOLS
+    }
     assert reports["ours"]["scenes"] == reports["authors"]["scenes"]
     assert reports["ours"]["protocol"] == "ours"

@@ -3,34 +3,25 @@
 import numpy as np
 import pytest
 import torch
+from conftest import model_with_batch_statistics
 
+from c2f.checkpoint import make_checkpoint
+from c2f.config import TrainConfig
 from c2f.errors import C2FError
 from c2f.export import check_onnx, export_onnx, onnx_predict
-from c2f.model import C2FMSTransformer, ModelConfig, make_checkpoint
+from c2f.predictor import Predictor
 
 pytest.importorskip("onnx")
-pytest.importorskip("onnxruntime")
+onnxruntime = pytest.importorskip("onnxruntime")
 
 IMAGE_SIZE = 64
 
 
 def small_model(position_clusters=2, orientation_clusters=2):
-    """A tiny model with BatchNorm statistics from real batches, so eval-mode features are not ~0."""
-    torch.manual_seed(0)
-    config = ModelConfig(num_scenes=3, position_clusters=position_clusters, orientation_clusters=orientation_clusters,
-                         d_model=32, heads=4, feedforward=32, head_hidden=32, position_encoder_layers=1,
-                         position_decoder_layers=1, orientation_encoder_layers=1, orientation_decoder_layers=1,
-                         backbone="efficientnet-lite0")
-    model = C2FMSTransformer(config)
-    for module in model.modules():
-        if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
-            module.momentum = 1.0  # one forward sets the statistics to this batch's
-    with torch.no_grad():
-        model.train()(torch.randn(4, 3, IMAGE_SIZE, IMAGE_SIZE), scene=torch.zeros(4),
-                      position_cluster=torch.zeros(4) if position_clusters else None,
-                      orientation_cluster=torch.zeros(4) if orientation_clusters else None)
-    model.set_centroids(torch.randn(3, position_clusters, 3), torch.randn(3, orientation_clusters, 4))
-    return model.eval()
+    """A tiny model with BatchNorm statistics from a real batch, so eval-mode features are not ~0."""
+    return model_with_batch_statistics(
+        "efficientnet-lite0", position_clusters=position_clusters, orientation_clusters=orientation_clusters
+    )
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +49,8 @@ def test_onnx_matches_pytorch_at_any_batch_size(exported, batch):
 
 def test_export_of_a_checkpoint_reads_its_crop(tmp_path):
     model = small_model(position_clusters=0, orientation_clusters=3)
-    checkpoint = make_checkpoint(model)
-    checkpoint["config"] = {"crop": IMAGE_SIZE}  # a training checkpoint keeps its settings here
+    # a training checkpoint keeps its settings, the crop among them, under "train_config"
+    checkpoint = make_checkpoint(model, train_config=TrainConfig(resize=IMAGE_SIZE, crop=IMAGE_SIZE).to_dict())
     torch.save(checkpoint, tmp_path / "model.pt")
     path = export_onnx(tmp_path / "model.pt", tmp_path / "out" / "model.onnx")
     images = torch.randn(2, 3, IMAGE_SIZE, IMAGE_SIZE)
@@ -67,7 +58,8 @@ def test_export_of_a_checkpoint_reads_its_crop(tmp_path):
     # No position clusters: no (B, 0) output.
     assert set(got) == {"pose", "scene", "scene_log_probs", "orientation_cluster_log_probs"}
     assert check_onnx(model, path, images) < 1e-4
-    with pytest.raises(Exception):  # the graph is traced at the checkpoint's 64 px, not another side
+    # the graph is traced at the checkpoint's 64 px, not another side
+    with pytest.raises(onnxruntime.capi.onnxruntime_pybind11_state.InvalidArgument):
         onnx_predict(path, torch.randn(1, 3, 2 * IMAGE_SIZE, 2 * IMAGE_SIZE))
 
 
@@ -79,3 +71,13 @@ def test_missing_files_are_user_errors(tmp_path):
     (tmp_path / "bad.onnx").write_bytes(b"not a model")
     with pytest.raises(C2FError, match="bad.onnx"):
         onnx_predict(tmp_path / "bad.onnx", np.zeros((1, 3, 8, 8), np.float32))
+
+
+def test_export_of_a_predictor_uses_its_model_and_crop(tmp_path):
+    model = small_model()
+    checkpoint = make_checkpoint(model, train_config=TrainConfig(resize=IMAGE_SIZE, crop=IMAGE_SIZE).to_dict())
+    predictor = Predictor.from_checkpoint(checkpoint)
+    path = export_onnx(predictor, tmp_path / "model.onnx")
+    images = torch.randn(3, 3, IMAGE_SIZE, IMAGE_SIZE)
+    assert check_onnx(model, path, images) < 1e-4
+    assert check_onnx(predictor.model, path, images) < 1e-4

@@ -26,7 +26,9 @@ def test_quaternion_to_matrix_matches_rodrigues(rng):
 def test_random_rotations_round_trip(rng):
     q = g.random_quaternions(2000, rng)
     rotation = g.quaternion_to_matrix(q)
-    np.testing.assert_allclose(rotation @ np.swapaxes(rotation, 1, 2), np.broadcast_to(np.eye(3), rotation.shape), atol=1e-12)
+    np.testing.assert_allclose(
+        rotation @ np.swapaxes(rotation, 1, 2), np.broadcast_to(np.eye(3), rotation.shape), atol=1e-12
+    )
     np.testing.assert_allclose(np.linalg.det(rotation), 1.0, atol=1e-12)
     back = g.matrix_to_quaternion(rotation)
     assert np.all(back[:, 0] >= 0)
@@ -69,8 +71,11 @@ def test_zero_quaternion_is_an_error_not_nan():
 
 def test_product_composes_matrices_and_conjugate_inverts(rng):
     a, b = g.random_quaternions(100, rng), g.random_quaternions(100, rng)
-    np.testing.assert_allclose(g.quaternion_to_matrix(g.quaternion_multiply(a, b)),
-                               g.quaternion_to_matrix(a) @ g.quaternion_to_matrix(b), atol=1e-12)
+    np.testing.assert_allclose(
+        g.quaternion_to_matrix(g.quaternion_multiply(a, b)),
+        g.quaternion_to_matrix(a) @ g.quaternion_to_matrix(b),
+        atol=1e-12,
+    )
     identity = g.quaternion_multiply(a, g.quaternion_conjugate(a))
     np.testing.assert_allclose(identity, np.tile([1.0, 0, 0, 0], (100, 1)), atol=1e-12)
 
@@ -82,7 +87,9 @@ def test_pose_matrix_round_trip_and_inverse(rng):
     t2, q2 = g.matrix_to_pose(matrix)
     np.testing.assert_allclose(t2, t, atol=1e-12)
     np.testing.assert_allclose(q2, q, atol=1e-12)
-    np.testing.assert_allclose(g.invert_pose_matrix(matrix) @ matrix, np.broadcast_to(np.eye(4), matrix.shape), atol=1e-12)
+    np.testing.assert_allclose(
+        g.invert_pose_matrix(matrix) @ matrix, np.broadcast_to(np.eye(4), matrix.shape), atol=1e-12
+    )
     np.testing.assert_allclose(g.invert_pose_matrix(matrix), np.linalg.inv(matrix), atol=1e-10)
 
 

@@ -3,32 +3,19 @@ the bf16 model stays within the issue's tolerance of the fp32 one on a trained m
 
 import pytest
 import torch
+from conftest import model_with_batch_statistics
 from torch import nn
 
 from c2f.bench import bf16_supported, pose_difference
-from c2f.inference import fold_backbone_batch_norms, fold_batch_norm, prepare_for_inference
-from c2f.model import C2FMSTransformer, ModelConfig
+from c2f.data.dataset import PoseDataset
+from c2f.data.labels import read_labels
+from c2f.data.synthetic import ensure_rendered
+from c2f.inference import PreparedModel, fold_backbone_batch_norms, fold_batch_norm, prepare_for_inference
+from c2f.model import C2FMSTransformer
+from c2f.predictor import Predictor
+from c2f.train import ensure_trained
 
 SELECTIONS = ("scene", "position_cluster", "orientation_cluster")
-
-
-def model_with_batch_statistics(backbone="efficientnet-b0"):
-    """A small model whose BatchNorms hold non-trivial running statistics (γ, β random too)."""
-    torch.manual_seed(0)
-    config = ModelConfig(num_scenes=3, position_clusters=2, orientation_clusters=2, d_model=32, heads=4,
-                         feedforward=32, head_hidden=32, position_encoder_layers=1, position_decoder_layers=1,
-                         orientation_encoder_layers=1, orientation_decoder_layers=1, backbone=backbone)
-    model = C2FMSTransformer(config)
-    for module in model.modules():
-        if isinstance(module, nn.BatchNorm2d):
-            module.momentum = 1.0  # one training batch sets the running statistics
-            with torch.no_grad():
-                module.weight.uniform_(0.5, 1.5)
-                module.bias.uniform_(-0.2, 0.2)
-    model.train()(torch.randn(4, 3, 64, 64) * 2 + 0.5, scene=torch.zeros(4), position_cluster=torch.zeros(4),
-                  orientation_cluster=torch.zeros(4))
-    model.set_centroids(torch.randn(3, 2, 3), torch.randn(3, 2, 4))
-    return model.eval()
 
 
 def test_folded_convolution_equals_convolution_then_batch_norm():
@@ -43,9 +30,9 @@ def test_folded_convolution_equals_convolution_then_batch_norm():
     x = torch.randn(2, 6, 9, 7)
     expected = batch_norm(conv(x))
     # Independent arithmetic: the definition of eval-mode BatchNorm applied to the conv output.
-    by_hand = ((conv(x) - batch_norm.running_mean.view(1, -1, 1, 1))
-               / torch.sqrt(batch_norm.running_var.view(1, -1, 1, 1) + 1e-3)
-               * batch_norm.weight.view(1, -1, 1, 1) + batch_norm.bias.view(1, -1, 1, 1))
+    by_hand = (conv(x) - batch_norm.running_mean.view(1, -1, 1, 1)) / torch.sqrt(
+        batch_norm.running_var.view(1, -1, 1, 1) + 1e-3
+    ) * batch_norm.weight.view(1, -1, 1, 1) + batch_norm.bias.view(1, -1, 1, 1)
     torch.testing.assert_close(expected, by_hand, atol=1e-5, rtol=1e-5)
     fold_batch_norm(conv, batch_norm)
     torch.testing.assert_close(conv(x), expected, atol=1e-5, rtol=1e-5)
@@ -74,10 +61,10 @@ def test_prepared_fp32_model_gives_the_same_outputs(backbone):
     for name in SELECTIONS:
         assert torch.equal(got[name], expected[name]), name
     # Every BatchNorm of the backbone is gone from the prepared copy, none from the original.
-    assert not any(isinstance(m, nn.BatchNorm2d) for m in prepared.backbone.modules())
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in prepared.model.backbone.modules())
     assert any(isinstance(m, nn.BatchNorm2d) for m in model.backbone.modules())
     assert all(torch.equal(before[name], value) for name, value in model.state_dict().items())
-    assert prepared.backbone._conv_stem.weight.is_contiguous(memory_format=torch.channels_last)
+    assert prepared.model.backbone._conv_stem.weight.is_contiguous(memory_format=torch.channels_last)
 
 
 def test_every_batch_norm_of_the_backbone_is_folded():
@@ -94,7 +81,9 @@ def test_prepared_model_refuses_training_bad_dtypes_and_a_second_preparation():
         prepared.train()
     prepared.eval()  # eval stays allowed
     original.train()  # the original is still an ordinary, trainable model
-    assert original.inference_only is False and original.compute_dtype is None
+    # The model class has no precision or layout switches: the wrapper holds the policy.
+    flags = ("inference_only", "compute_dtype", "backbone_compute_dtype", "channels_last")
+    assert not any(hasattr(model, flag) for model in (original, prepared.model) for flag in flags)
     with pytest.raises(ValueError, match="already prepared"):
         prepare_for_inference(prepared)
     with pytest.raises(ValueError, match="dtype"):
@@ -114,16 +103,17 @@ def test_the_model_does_not_switch_off_a_callers_autocast():
 
 def test_bf16_weights_are_resident_and_the_heads_stay_fp32():
     prepared = prepare_for_inference(model_with_batch_statistics(), torch.bfloat16)
-    assert prepared.position_transformer.encoder.layers[0].self_attn.in_proj_weight.dtype == torch.bfloat16
-    assert prepared.position_input_proj.weight.dtype == torch.bfloat16
-    for module in (prepared.scene_classifier, prepared.position_head.output, prepared.orientation_head.output):
+    model = prepared.model
+    assert model.position_transformer.encoder.layers[0].self_attn.in_proj_weight.dtype == torch.bfloat16
+    assert model.position_input_proj.weight.dtype == torch.bfloat16
+    for module in (model.scene_classifier, model.position_head.output, model.orientation_head.output):
         assert module.weight.dtype == torch.float32
     assert prepared.position_centroids.dtype == torch.float32
-    assert prepared.backbone._conv_stem.weight.dtype == torch.float32  # fp32 backbone by default
+    assert model.backbone._conv_stem.weight.dtype == torch.float32  # fp32 backbone by default
     # Both residual streams stay fp32: the encoders' (tokens cast up) and the decoders' (their
     # zeros take the dtype of the fp32 scene queries); only products' inputs are rounded.
     stream_dtypes = []
-    for transformer in (prepared.position_transformer, prepared.orientation_transformer):
+    for transformer in (model.position_transformer, model.orientation_transformer):
         for layer in list(transformer.encoder.layers) + list(transformer.decoder.layers):
             layer.register_forward_hook(lambda module, inputs, output: stream_dtypes.append(output[0].dtype))
     with torch.inference_mode():
@@ -135,7 +125,7 @@ def test_bf16_weights_are_resident_and_the_heads_stay_fp32():
 def test_a_bf16_backbone_runs_with_bf16_transformers():
     model = model_with_batch_statistics()
     prepared = prepare_for_inference(model, torch.bfloat16, backbone_dtype=torch.bfloat16)
-    assert prepared.backbone._conv_stem.weight.dtype == torch.bfloat16
+    assert prepared.model.backbone._conv_stem.weight.dtype == torch.bfloat16
     images = torch.randn(2, 3, 64, 64, generator=torch.Generator().manual_seed(3))
     with torch.inference_mode():
         reduced, expected = prepared(images), model(images)
@@ -148,17 +138,17 @@ def test_a_bf16_backbone_runs_with_bf16_transformers():
 
 @pytest.mark.skipif(not bf16_supported("cpu"), reason="no native bf16 on this CPU")
 def test_bf16_pose_is_within_a_centimetre_and_half_a_degree_on_the_trained_tiny_model():
-    from c2f.data.dataset import PoseDataset
-    from c2f.data.labels import read_labels
-    from c2f.data.synthetic import ensure_rendered
-    from c2f.model import load_checkpoint_model
-    from c2f.train import ensure_trained
-
-    model, checkpoint = load_checkpoint_model(ensure_trained("tiny", log=None))
+    predictor = Predictor.from_checkpoint(ensure_trained("tiny", log=None))
+    model, transform = predictor.model, predictor.transform
     root = ensure_rendered("tiny")
-    config = checkpoint["config"]
-    dataset = PoseDataset(read_labels(root / "test.csv"), root, train=False, scene_names=checkpoint["scene_names"],
-                          resize=config["resize"], crop=config["crop"])
+    dataset = PoseDataset(
+        read_labels(root / "test.csv"),
+        root,
+        train=False,
+        scene_names=predictor.scene_names,
+        resize=transform.resize,
+        crop=transform.crop,
+    )
     images = torch.stack([dataset[i]["image"] for i in range(len(dataset))])
     difference = pose_difference(model, images)
     assert difference["images"] == len(dataset)
@@ -173,3 +163,36 @@ def test_bf16_pose_is_within_a_centimetre_and_half_a_degree_on_the_trained_tiny_
     assert difference["max_orientation_deg_unchanged"] < 2.0
     fp32 = pose_difference(model, images[:8], dtype=torch.float32)
     assert fp32["max_position_m"] < 1e-5 and fp32["selection_changes"] == 0
+
+
+def test_the_wrapper_holds_the_policy_and_composes_the_models_stages():
+    model = model_with_batch_statistics()
+    prepared = prepare_for_inference(model, torch.bfloat16)
+    assert isinstance(prepared, PreparedModel) and isinstance(prepared.model, C2FMSTransformer)
+    assert (prepared.dtype, prepared.backbone_dtype, prepared.channels_last) == (torch.bfloat16, None, True)
+    assert prepared.config == model.config and not prepared.training
+    assert not any(parameter.requires_grad for parameter in prepared.parameters())
+    # Every argument of the model's forward, and the same output keys.
+    images = torch.randn(2, 3, 64, 64, generator=torch.Generator().manual_seed(4))
+    given = {
+        "scene": torch.tensor([2, 0]),
+        "position_cluster": torch.tensor([1, 0]),
+        "orientation_cluster": torch.tensor([0, 1]),
+        "centroid_scene": torch.tensor([1, 1]),
+    }
+    with torch.inference_mode():
+        expected = model(images, return_attention="per_head", **given)
+        got = prepare_for_inference(model)(images, return_attention="per_head", **given)
+    assert set(got) == set(expected)
+    for name in ("scene", "position_cluster", "orientation_cluster"):
+        assert torch.equal(got[name], expected[name]), name
+    torch.testing.assert_close(got["pose"], expected["pose"], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(
+        got["attention"]["position"]["decoder_cross"],
+        expected["attention"]["position"]["decoder_cross"],
+        atol=1e-5,
+        rtol=1e-5,
+    )
+    with pytest.raises(RuntimeError, match="prepared for inference"):
+        prepared.train(True)
+    assert not prepared.training

@@ -5,14 +5,16 @@ import csv
 
 import numpy as np
 import pytest
-
 from test_cli import run
 
 CORRUPT_FILE = "cambridge_GreatCourt_train.csv"
-SCENES = {"7scenes": ["chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs"],
-          "cambridge": ["GreatCourt", "KingsCollege", "OldHospital", "ShopFacade", "StMarysChurch", "Street"]}
-AUTHORS_FILES = [f"{data}_{scene}_{split}.csv" for data, scenes in SCENES.items() for scene in scenes
-                 for split in ("train", "test")]
+SCENES = {
+    "7scenes": ["chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs"],
+    "cambridge": ["GreatCourt", "KingsCollege", "OldHospital", "ShopFacade", "StMarysChurch", "Street"],
+}
+AUTHORS_FILES = [
+    f"{data}_{scene}_{split}.csv" for data, scenes in SCENES.items() for scene in scenes for split in ("train", "test")
+]
 
 
 def summary_line(stdout, scene):
@@ -62,11 +64,13 @@ def test_inspect_numbers_match_an_independent_count(reference_dir):
 
 def test_inspect_counts_splits_and_negative_w_of_a_mixed_table(tmp_path):
     path = tmp_path / "mixed.csv"
-    path.write_text("scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4\n"
-                    "b,train,s,b/1.png,0,0,0,1,0,0,0\n"
-                    "a,val,s,a/1.png,1,2,3,-2,0,0,0\n"
-                    "a,test,s,a/2.png,4,0,3,0.6,0.8,0,0\n"
-                    "a,test,s,a/3.png,2,5,3,-0.6,0,0.8,0\n")
+    path.write_text(
+        "scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4\n"
+        "b,train,s,b/1.png,0,0,0,1,0,0,0\n"
+        "a,val,s,a/1.png,1,2,3,-2,0,0,0\n"
+        "a,test,s,a/2.png,4,0,3,0.6,0.8,0,0\n"
+        "a,test,s,a/3.png,2,5,3,-0.6,0,0.8,0\n"
+    )
     result = run("inspect", str(path))
     assert result.returncode == 0, result.stderr
     assert summary_line(result.stdout, "a") == ["a", "0", "1", "2", "3", "×", "5", "×", "0", "1.000..2.000", "2"]
@@ -75,9 +79,11 @@ def test_inspect_counts_splits_and_negative_w_of_a_mixed_table(tmp_path):
 
 def test_inspect_of_a_malformed_file_names_the_line(tmp_path):
     path = tmp_path / "bad.csv"
-    path.write_text("scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4\n"
-                    "a,train,s,a/1.png,0,0,0,1,0,0,0\n"
-                    "a,train,s,a/2.png,0,zero,0,1,0,0,0\n")
+    path.write_text(
+        "scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4\n"
+        "a,train,s,a/1.png,0,0,0,1,0,0,0\n"
+        "a,train,s,a/2.png,0,zero,0,1,0,0,0\n"
+    )
     result = run("inspect", str(path))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     (error,) = result.stderr.strip().splitlines()

@@ -7,8 +7,17 @@ import pytest
 
 from c2f import geometry as g
 from c2f.clustering import fit_centroids
-from c2f.data.labels import (COLUMNS, OUTLIER_MIN_ROWS, SPLITS, Labels, check_images_exist, describe_dropped,
-                             find_pose_outliers, read_labels, write_labels)
+from c2f.data.labels import (
+    COLUMNS,
+    OUTLIER_MIN_ROWS,
+    SPLITS,
+    Labels,
+    check_images_exist,
+    describe_dropped,
+    find_pose_outliers,
+    read_labels,
+    write_labels,
+)
 from c2f.errors import C2FError
 
 HEADER = ",".join(COLUMNS)
@@ -19,9 +28,15 @@ def random_labels(count=12, seed=0) -> Labels:
     rng = np.random.default_rng(seed)
     scenes = [["chess", "fire", "heads"][i % 3] for i in range(count)]
     splits = [SPLITS[(i // 3) % len(SPLITS)] for i in range(count)]
-    return Labels(scenes, splits, [f"seq-{i % 4 + 1:02d}" for i in range(count)],
-                  [f"{s}/seq-01/frame-{i:06d}.color.png" for i, s in enumerate(scenes)],
-                  rng.normal(0, 3, (count, 3)), g.random_quaternions(count, rng), "made-up")
+    return Labels(
+        scenes,
+        splits,
+        [f"seq-{i % 4 + 1:02d}" for i in range(count)],
+        [f"{s}/seq-01/frame-{i:06d}.color.png" for i, s in enumerate(scenes)],
+        rng.normal(0, 3, (count, 3)),
+        g.random_quaternions(count, rng),
+        "made-up",
+    )
 
 
 def write_csv(tmp_path, *lines, name="labels.csv"):
@@ -70,17 +85,20 @@ def test_blank_lines_are_skipped_but_line_numbers_count_them(tmp_path):
     assert labels.where(1) == f"{path}, line 4"
 
 
-@pytest.mark.parametrize("row, line_text, field_text", [
-    ("chess,train,seq-01,x.png,0.1,-0.2,0.3,1,0,0", "line 2", "10 fields"),
-    ("chess,train,seq-01,x.png,0.1,abc,0.3,1,0,0,0", "line 2", "field 't2'"),
-    ("chess,train,seq-01,x.png,0.1,-0.2,nan,1,0,0,0", "line 2", "field 't3'"),
-    ("chess,train,seq-01,x.png,0.1,-0.2,0.3,1,0,inf,0", "line 2", "field 'q3'"),
-    ("chess,train,seq-01,x.png,0.1,-0.2,0.3,-inf,0,0,0", "line 2", "field 'q1'"),
-    ("chess,train,seq-01,x.png,0.1,-0.2,0.3,0,0,0,0", "line 2", "'q1'..'q4'"),
-    ("chess,training,seq-01,x.png,0.1,-0.2,0.3,1,0,0,0", "line 2", "field 'split'"),
-    (",train,seq-01,x.png,0.1,-0.2,0.3,1,0,0,0", "line 2", "field 'scene'"),
-    ("chess,train,seq-01,,0.1,-0.2,0.3,1,0,0,0", "line 2", "field 'img_path'"),
-])
+@pytest.mark.parametrize(
+    "row, line_text, field_text",
+    [
+        ("chess,train,seq-01,x.png,0.1,-0.2,0.3,1,0,0", "line 2", "10 fields"),
+        ("chess,train,seq-01,x.png,0.1,abc,0.3,1,0,0,0", "line 2", "field 't2'"),
+        ("chess,train,seq-01,x.png,0.1,-0.2,nan,1,0,0,0", "line 2", "field 't3'"),
+        ("chess,train,seq-01,x.png,0.1,-0.2,0.3,1,0,inf,0", "line 2", "field 'q3'"),
+        ("chess,train,seq-01,x.png,0.1,-0.2,0.3,-inf,0,0,0", "line 2", "field 'q1'"),
+        ("chess,train,seq-01,x.png,0.1,-0.2,0.3,0,0,0,0", "line 2", "'q1'..'q4'"),
+        ("chess,training,seq-01,x.png,0.1,-0.2,0.3,1,0,0,0", "line 2", "field 'split'"),
+        (",train,seq-01,x.png,0.1,-0.2,0.3,1,0,0,0", "line 2", "field 'scene'"),
+        ("chess,train,seq-01,,0.1,-0.2,0.3,1,0,0,0", "line 2", "field 'img_path'"),
+    ],
+)
 def test_bad_row_names_file_line_and_field(tmp_path, row, line_text, field_text):
     path = write_csv(tmp_path, HEADER, row)
     with pytest.raises(C2FError) as error:
@@ -168,9 +186,11 @@ def test_reference_labels_read_cleanly(reference_dir):
 
 def test_row_with_more_fields_than_the_header_is_an_error(tmp_path):
     path = tmp_path / "long.csv"
-    path.write_text("scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4\n"
-                    "a,train,seq-01,a/1.png,0,0,0,1,0,0,0\n"
-                    "a,train,seq-01,a/2.png,0,0,0,1,0,0,0,7\n")
+    path.write_text(
+        "scene,split,seq,img_path,t1,t2,t3,q1,q2,q3,q4\n"
+        "a,train,seq-01,a/1.png,0,0,0,1,0,0,0\n"
+        "a,train,seq-01,a/2.png,0,0,0,1,0,0,0,7\n"
+    )
     with pytest.raises(C2FError, match=r"long.csv, line 3: 12 fields, the header has 11"):
         read_labels(path)
 
@@ -211,8 +231,9 @@ def test_outlier_rule_checks_every_split_of_a_scene_together(reference_dir):
     """Train and test rows of each authors' scene in one table: still only the corrupt row."""
     folder = reference_dir / "labels"
     for train in sorted(folder.glob("*_train.csv")):
-        table = Labels.concatenate([read_labels(train, outliers="keep"),
-                                    read_labels(str(train).replace("_train", "_test"), outliers="keep")])
+        table = Labels.concatenate(
+            [read_labels(train, outliers="keep"), read_labels(str(train).replace("_train", "_test"), outliers="keep")]
+        )
         expected = [CORRUPT_IMAGE] if train.name == CORRUPT_FILE else []
         assert [o.img_path for o in find_pose_outliers(table)] == expected, train.name
 
@@ -223,8 +244,10 @@ def test_corrupt_row_is_an_error_naming_file_line_and_distance(reference_dir):
     with pytest.raises(C2FError) as error:
         read_labels(path)
     message = str(error.value)
-    assert message.startswith(f"{path}, line {line}: pose of {CORRUPT_IMAGE} is 3.4e+09 m from the median "
-                              "position of scene 'GreatCourt' (threshold ")
+    assert message.startswith(
+        f"{path}, line {line}: pose of {CORRUPT_IMAGE} is 3.4e+09 m from the median "
+        "position of scene 'GreatCourt' (threshold "
+    )
     assert "= 10 × its 90th-percentile distance" in message and "--drop-outliers" in message
     # the check runs on the whole file, before split selection
     with pytest.raises(C2FError, match="3.4e\\+09 m"):
@@ -259,8 +282,9 @@ def test_unknown_outlier_policy_is_a_value_error(tmp_path):
 
 def walk_rows(scene, count, start=0, step=0.1, split="train"):
     """CSV rows of a camera walking along x, ``step`` metres apart."""
-    return [f"{scene},{split},seq-01,{scene}/frame-{start + i:06d}.png,{i * step},0.5,1.2,1,0,0,0"
-            for i in range(count)]
+    return [
+        f"{scene},{split},seq-01,{scene}/frame-{start + i:06d}.png,{i * step},0.5,1.2,1,0,0,0" for i in range(count)
+    ]
 
 
 def test_one_wrong_row_in_a_small_hand_made_table_is_caught(tmp_path):

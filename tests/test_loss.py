@@ -39,7 +39,11 @@ def hand_loss(outputs, truth, s_x, s_q):
     position = np.mean([np.sqrt(np.sum((pose[b, :3] - estimate[b, :3]) ** 2)) for b in range(len(pose))])
     orientation = np.mean(
         [
-            np.sqrt(np.sum((pose[b, 3:] / np.linalg.norm(pose[b, 3:]) - estimate[b, 3:] / np.linalg.norm(estimate[b, 3:])) ** 2))
+            np.sqrt(
+                np.sum(
+                    (pose[b, 3:] / np.linalg.norm(pose[b, 3:]) - estimate[b, 3:] / np.linalg.norm(estimate[b, 3:])) ** 2
+                )
+            )
             for b in range(len(pose))
         ]
     )
@@ -60,8 +64,11 @@ def test_every_term_equals_the_hand_computation(learnable, s_x, s_q):
     outputs, truth = fake_outputs()
     loss = C2FLoss(s_x, s_q, learnable=learnable).double()
     terms = loss(
-        as_torch(outputs), torch.tensor(truth["pose"]), torch.tensor(truth["scene"]),
-        torch.tensor(truth["position_cluster"]), torch.tensor(truth["orientation_cluster"]),
+        as_torch(outputs),
+        torch.tensor(truth["pose"]),
+        torch.tensor(truth["scene"]),
+        torch.tensor(truth["position_cluster"]),
+        torch.tensor(truth["orientation_cluster"]),
     )
     expected = hand_loss(outputs, truth, s_x, s_q)
     for name, value in expected.items():
@@ -73,8 +80,13 @@ def test_learnable_weights_are_parameters_with_the_analytic_gradient():
     outputs, truth = fake_outputs()
     loss = C2FLoss(s_x=0.5, s_q=-2.0).double()
     assert {name for name, _ in loss.named_parameters()} == {"s_x", "s_q"}
-    terms = loss(as_torch(outputs), torch.tensor(truth["pose"]), torch.tensor(truth["scene"]),
-                 truth["position_cluster"], truth["orientation_cluster"])
+    terms = loss(
+        as_torch(outputs),
+        torch.tensor(truth["pose"]),
+        torch.tensor(truth["scene"]),
+        truth["position_cluster"],
+        truth["orientation_cluster"],
+    )
     terms["total"].backward()
     expected = hand_loss(outputs, truth, 0.5, -2.0)
     # d/ds (l * exp(-s) + s) = 1 - l * exp(-s)
@@ -88,8 +100,13 @@ def test_fixed_weights_are_buffers_that_receive_no_gradient():
     assert set(loss.state_dict()) == {"s_x", "s_q"}
     outputs, truth = fake_outputs()
     estimate = torch.tensor(outputs["pose"], dtype=torch.float32, requires_grad=True)
-    terms = loss({**as_torch(outputs), "pose": estimate}, torch.tensor(truth["pose"]), torch.tensor(truth["scene"]),
-                 truth["position_cluster"], truth["orientation_cluster"])
+    terms = loss(
+        {**as_torch(outputs), "pose": estimate},
+        torch.tensor(truth["pose"]),
+        torch.tensor(truth["scene"]),
+        truth["position_cluster"],
+        truth["orientation_cluster"],
+    )
     terms["total"].backward()
     assert estimate.grad.abs().max() > 0 and loss.s_x.grad is None
 
@@ -110,8 +127,11 @@ def test_exact_pose_gives_zero_distances_and_only_the_weight_terms():
     outputs, truth = fake_outputs()
     outputs["pose"] = truth["pose"].copy()
     terms = C2FLoss(s_x=0.0, s_q=-3.0)(
-        as_torch(outputs), torch.tensor(truth["pose"]), torch.tensor(truth["scene"]),
-        truth["position_cluster"], truth["orientation_cluster"],
+        as_torch(outputs),
+        torch.tensor(truth["pose"]),
+        torch.tensor(truth["scene"]),
+        truth["position_cluster"],
+        truth["orientation_cluster"],
     )
     assert terms["position"].item() == pytest.approx(0, abs=1e-12)
     assert terms["orientation"].item() == pytest.approx(0, abs=1e-7)

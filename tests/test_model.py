@@ -2,19 +2,31 @@
 
 import pytest
 import torch
+from conftest import model_with_batch_statistics
 
+from c2f.checkpoint import make_checkpoint
 from c2f.errors import C2FError
 from c2f.loss import C2FLoss
-from c2f.model import C2FMSTransformer, ModelConfig, load_checkpoint_model, make_checkpoint
+from c2f.model import C2FMSTransformer, ModelConfig
+from c2f.predictor import Predictor
 
 SCENES, KX, KQ = 3, 2, 3
 
 
 def small_config(**changes):
     values = dict(
-        num_scenes=SCENES, position_clusters=KX, orientation_clusters=KQ, d_model=32,
-        position_encoder_layers=1, position_decoder_layers=1, orientation_encoder_layers=1,
-        orientation_decoder_layers=1, heads=4, feedforward=32, dropout=0.0, head_hidden=64,
+        num_scenes=SCENES,
+        position_clusters=KX,
+        orientation_clusters=KQ,
+        d_model=32,
+        position_encoder_layers=1,
+        position_decoder_layers=1,
+        orientation_encoder_layers=1,
+        orientation_decoder_layers=1,
+        heads=4,
+        feedforward=32,
+        dropout=0.0,
+        head_hidden=64,
     )
     values.update(changes)
     return ModelConfig(**values)
@@ -31,28 +43,9 @@ def images(batch=2, height=64, width=64, seed=0):
     return torch.randn(batch, 3, height, width, generator=torch.Generator().manual_seed(seed))
 
 
-def calibrate_batch_norm(backbone, batch):
-    """Give a randomly initialised backbone the running statistics of one batch.
-
-    With the initial statistics (mean 0, variance 1) an untrained EfficientNet in eval mode
-    shrinks its activations by orders of magnitude per block (reduction_4 ~ 1e-9): every cell,
-    and so every scene embedding, would look alike and the tests below would prove nothing.
-    """
-    norms = [module for module in backbone.modules() if isinstance(module, torch.nn.BatchNorm2d)]
-    for norm in norms:
-        norm.reset_running_stats()
-        norm.momentum = None  # cumulative average: after one batch, exactly its statistics
-    backbone.train()
-    with torch.no_grad():
-        backbone(batch)
-    for norm in norms:
-        norm.momentum = 0.01
-
-
 def small_model(**changes):
-    torch.manual_seed(0)
-    model = C2FMSTransformer(small_config(**changes))
-    calibrate_batch_norm(model.backbone, images(4, 64, 64, seed=99))
+    """``small_config`` with real BatchNorm statistics (see conftest) and distinct centroids."""
+    model = model_with_batch_statistics(**small_config(**changes).to_dict())
     kx, kq = model.config.position_clusters, model.config.orientation_clusters
     model.set_centroids(*distinct_centroids(SCENES, kx, kq))
     return model.eval()
@@ -65,9 +58,15 @@ def test_output_shapes_at_several_input_sizes(height, width):
     with torch.no_grad():
         outputs = model(images(batch, height, width), return_attention=True)
     expected = {
-        "pose": (batch, 7), "scene_log_probs": (batch, SCENES), "position_cluster_log_probs": (batch, KX),
-        "orientation_cluster_log_probs": (batch, KQ), "scene": (batch,), "position_cluster": (batch,),
-        "orientation_cluster": (batch,), "position_residual": (batch, 3), "orientation_residual": (batch, 4),
+        "pose": (batch, 7),
+        "scene_log_probs": (batch, SCENES),
+        "position_cluster_log_probs": (batch, KX),
+        "orientation_cluster_log_probs": (batch, KQ),
+        "scene": (batch,),
+        "position_cluster": (batch,),
+        "orientation_cluster": (batch,),
+        "position_residual": (batch, 3),
+        "orientation_residual": (batch, 4),
     }
     for name, shape in expected.items():
         assert outputs[name].shape == shape, name
@@ -176,8 +175,13 @@ def test_loss_gradients_reach_every_head_both_transformers_and_the_backbone():
                 continue
             if name.endswith(("in_proj_weight", "in_proj_bias")):
                 # (zero up to rounding: the equal scores are not bit-equal after the projections)
-                assert gradient[: 2 * d].abs().max() <= 1e-4 * gradient[2 * d:].abs().max(), name
-                gradient = gradient[2 * d:]
+                assert gradient[: 2 * d].abs().max() <= 1e-4 * gradient[2 * d :].abs().max(), name
+                gradient = gradient[2 * d :]
+        if name == "scene_classifier.bias":
+            # One bias shared by every scene's score cancels in the log-softmax over scenes: its
+            # gradient is zero up to rounding (whether rounding leaves 0 or 1e-8 is luck).
+            assert gradient.abs().max() <= 1e-6 * model.scene_classifier.weight.grad.abs().max(), name
+            continue
         assert gradient.abs().max() > 0, name
     # Only the rows / columns of the positional tables that a 96x96 image uses (12 at stride 8).
     row_gradient = model.positional_encoding.row_embed.weight.grad.abs().sum(1)
@@ -257,8 +261,8 @@ def test_config_round_trip_and_errors():
         ModelConfig.from_dict({"num_scenes": 7, "hidden_dim": 256})
     with pytest.raises(C2FError, match="'heads'"):
         ModelConfig(num_scenes=7, d_model=30, heads=4)
-    with pytest.raises(C2FError, match="'num_scenes'"):
-        ModelConfig.from_dict({"d_model": 32})
+    with pytest.raises(C2FError, match="'num_scenes'"):  # 0, "not known yet", builds no model
+        C2FMSTransformer(ModelConfig.from_dict({"d_model": 32}))
     with pytest.raises(C2FError, match="'position_clusters'"):
         ModelConfig(num_scenes=2, position_clusters=-1)
     with pytest.raises(C2FError, match="'attention_dropout'"):
@@ -271,7 +275,8 @@ def test_checkpoint_round_trip_with_weights_only(tmp_path):
     path = tmp_path / "model.pt"
     torch.save(make_checkpoint(model, ["a", "b", "c"]), path)
     torch.load(path, weights_only=True)  # plain tensors, lists and dicts only
-    loaded, checkpoint = load_checkpoint_model(path)
+    predictor = Predictor.from_checkpoint(path)
+    loaded, checkpoint = predictor.model, predictor.checkpoint
     assert checkpoint["scene_names"] == ["a", "b", "c"]
     assert loaded.config == model.config and not loaded.training
     with torch.no_grad():
@@ -282,14 +287,20 @@ def test_checkpoint_round_trip_with_weights_only(tmp_path):
         make_checkpoint(model, ["a"])
     (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(C2FError, match="broken.pt"):
-        load_checkpoint_model(tmp_path / "broken.pt")
-    # A training checkpoint: "config" holds the training settings, "model_config" the model's.
-    training_style = {**make_checkpoint(model), "config": {"lr": 1e-4, "batch_size": 8}}
+        Predictor.from_checkpoint(tmp_path / "broken.pt")
+    # An old training checkpoint: "config" holds the training settings, "model_config" the model's.
+    current = make_checkpoint(model)
+    training_style = {
+        "model": current["model"],
+        "model_config": current["model_config"],
+        "scene_names": current["scene_names"],
+        "config": {"lr": 1e-4, "batch_size": 8},
+    }
     torch.save(training_style, tmp_path / "training.pt")
-    assert load_checkpoint_model(tmp_path / "training.pt")[0].config == model.config
+    assert Predictor.from_checkpoint(tmp_path / "training.pt").model.config == model.config
     torch.save({"config": model.config.to_dict()}, tmp_path / "no_model.pt")
     with pytest.raises(C2FError, match="'model'"):
-        load_checkpoint_model(tmp_path / "no_model.pt")
+        Predictor.from_checkpoint(tmp_path / "no_model.pt")
 
 
 def test_seven_scenes_configuration_has_the_authors_used_parameter_count():
@@ -300,7 +311,5 @@ def test_seven_scenes_configuration_has_the_authors_used_parameter_count():
     config = ModelConfig(num_scenes=7, position_clusters=1, orientation_clusters=2, heads=4)
     model = C2FMSTransformer(config)
     assert sum(parameter.numel() for parameter in model.parameters()) == 14_107_243
-    running_statistics = sum(
-        buffer.numel() for name, buffer in model.named_buffers() if "running_" in name
-    )
+    running_statistics = sum(buffer.numel() for name, buffer in model.named_buffers() if "running_" in name)
     assert running_statistics == 16_160

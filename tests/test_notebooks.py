@@ -10,8 +10,15 @@ from pathlib import Path
 import pytest
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
-EXPECTED = ["01_data_loading", "02_centroid_clustering", "03_architecture", "04_training", "05_evaluation",
-            "06_attention_visualization", "07_benchmark"]
+EXPECTED = [
+    "01_data_loading",
+    "02_centroid_clustering",
+    "03_architecture",
+    "04_training",
+    "05_evaluation",
+    "06_attention_visualization",
+    "07_benchmark",
+]
 ABSOLUTE_PATH = re.compile(r"(/(root|home|work|tmp|Users|usr|opt|var)/[\w.-]+)|([A-Za-z]:\\\\[\w.-]+)")
 
 

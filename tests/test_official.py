@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from c2f.clustering import Centroids
 from c2f.errors import C2FError
-from c2f.model import load_checkpoint_model
 from c2f.official import convert_official, load_official
+from c2f.predictor import Predictor
 
 REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 SMALL = REFERENCE / "official_c2f_small.pt"
@@ -90,12 +91,14 @@ def test_the_returned_quaternion_is_not_normalised_like_the_authors(reference, r
 def test_four_heads_would_not_reproduce_the_reference(reference):
     # The paper says 4 heads; the released models ran 8. With 4 the same weights compute other poses.
     model = load_official(
-        reference["state_dict"], reference["inputs"]["position_centroids"],
-        reference["inputs"]["orientation_centroids"], heads=4,
+        reference["state_dict"],
+        reference["inputs"]["position_centroids"],
+        reference["inputs"]["orientation_centroids"],
+        heads=4,
     )
     endpoints = {name: reference["outputs"][name] for name in ("reduction_3", "reduction_4")}
     with torch.no_grad():
-        outputs = model.forward_endpoints(endpoints)
+        outputs = model.select_and_regress(model.embed(endpoints))
     assert max_abs_diff(outputs["scene_log_probs"], reference["outputs"]["scene_log_distr"]) > 1e-2
 
 
@@ -111,8 +114,12 @@ def test_seven_scenes_layout_gives_the_used_parameter_count(layout):
     model = load_official(state_dict)
     config = model.config
     assert (config.num_scenes, config.position_clusters, config.orientation_clusters) == (7, 1, 2)
-    assert (config.position_encoder_layers, config.position_decoder_layers,
-            config.orientation_encoder_layers, config.orientation_decoder_layers) == (6, 6, 6, 6)
+    assert (
+        config.position_encoder_layers,
+        config.position_decoder_layers,
+        config.orientation_encoder_layers,
+        config.orientation_decoder_layers,
+    ) == (6, 6, 6, 6)
     assert (config.d_model, config.feedforward, config.head_hidden, config.heads) == (256, 256, 1024, 8)
     # 18,585,999 - 4,462,596 (blocks 11-15, _conv_head, _bn1, _fc: never used, not built) =
     # 14,123,403 floats that matter, of which 16,160 are the used BatchNorm layers' running
@@ -123,19 +130,32 @@ def test_seven_scenes_layout_gives_the_used_parameter_count(layout):
     assert parameters + running == 14_123_403
     # ... and every value came across: each of their used tensors sits somewhere in our state dict.
     ours = model.state_dict()
-    assert torch.equal(ours["position_transformer.decoder.layers.5.cross_attn.in_proj_weight"],
-                       state_dict["transformer_t.decoder.layers.5.multihead_attn.in_proj_weight"])
-    assert torch.equal(ours["orientation_transformer.encoder.layers.3.feedforward_norm.bias"],
-                       state_dict["transformer_rot.encoder.layers.3.norm2.bias"])
-    assert torch.equal(ours["backbone._blocks.10._bn2.running_var"],
-                       state_dict["backbone.0.body._blocks.10._bn2.running_var"])
+    assert torch.equal(
+        ours["position_transformer.decoder.layers.5.cross_attn.in_proj_weight"],
+        state_dict["transformer_t.decoder.layers.5.multihead_attn.in_proj_weight"],
+    )
+    assert torch.equal(
+        ours["orientation_transformer.encoder.layers.3.feedforward_norm.bias"],
+        state_dict["transformer_rot.encoder.layers.3.norm2.bias"],
+    )
+    assert torch.equal(
+        ours["backbone._blocks.10._bn2.running_var"], state_dict["backbone.0.body._blocks.10._bn2.running_var"]
+    )
     assert torch.equal(ours["position_head.output.weight"], state_dict["regressor_head_t.fc_o.weight"])
     assert torch.equal(ours["positional_encoding.col_embed.weight"], state_dict["backbone.1.col_embed.weight"])
-    ours_floats = sorted(float(value.double().sum()) for key, value in ours.items()
-                         if value.is_floating_point() and "centroids" not in key)
-    theirs_floats = sorted(float(value.double().sum()) for key, value in state_dict.items()
-                           if value.is_floating_point() and not any(
-                               part in key for part in ("_conv_head", "body._bn1.", "_fc.", *[f"_blocks.{n}." for n in range(11, 16)])))
+    ours_floats = sorted(
+        float(value.double().sum())
+        for key, value in ours.items()
+        if value.is_floating_point() and "centroids" not in key
+    )
+    theirs_floats = sorted(
+        float(value.double().sum())
+        for key, value in state_dict.items()
+        if value.is_floating_point()
+        and not any(
+            part in key for part in ("_conv_head", "body._bn1.", "_fc.", *[f"_blocks.{n}." for n in range(11, 16)])
+        )
+    )
     assert ours_floats == theirs_floats
 
 
@@ -146,13 +166,15 @@ def test_ms_transformer_weights_give_a_cluster_free_model(reference, reference_r
     assert (model.config.position_clusters, model.config.orientation_clusters) == (0, 0)
     endpoints = {name: reference["outputs"][name] for name in ("reduction_3", "reduction_4")}
     with torch.no_grad():
-        outputs = model.forward_endpoints(endpoints)
+        outputs = model.select_and_regress(model.embed(endpoints))
     c2f_outputs, _ = reference_run
     # Same scene classifier; the pose is now the heads' output alone, i.e. the reference pose
     # minus the centroid of the cluster the reference selected (cluster 0 for both images).
     assert max_abs_diff(outputs["scene_log_probs"], reference["outputs"]["scene_log_distr"]) < 1e-4
     assert c2f_outputs["position_cluster"].tolist() == [0, 0] and c2f_outputs["orientation_cluster"].tolist() == [0, 0]
-    centroids = torch.cat([reference["inputs"]["position_centroids"][0], reference["inputs"]["orientation_centroids"][0]])
+    centroids = torch.cat(
+        [reference["inputs"]["position_centroids"][0], reference["inputs"]["orientation_centroids"][0]]
+    )
     assert max_abs_diff(outputs["pose"], reference["outputs"]["pose"] - centroids) < 1e-4
 
 
@@ -210,19 +232,21 @@ def test_convert_official_writes_a_weights_only_checkpoint(reference, reference_
     out = tmp_path / "converted.pt"
     torch.save(reference["state_dict"], tmp_path / "official.pth")
     written = convert_official(
-        tmp_path / "official.pth", out,
+        tmp_path / "official.pth",
+        out,
         position_centroids=reference["inputs"]["position_centroids"],
         orientation_centroids=reference["inputs"]["orientation_centroids"],
         scene_names=["chess", "fire", "heads"],
     )
     assert written == out
     checkpoint = torch.load(out, weights_only=True)
-    assert checkpoint["model_config"] == checkpoint["config"]
-    assert set(checkpoint) >= {"model", "config", "scene_names", "position_centroids", "orientation_centroids"}
+    # The c2f.checkpoint format: the model settings under "model_config", the centroids in the weights.
+    assert set(checkpoint) >= {"format", "model", "model_config", "scene_names"}
+    assert "config" not in checkpoint and "train_config" not in checkpoint
     assert checkpoint["scene_names"] == ["chess", "fire", "heads"]
-    assert checkpoint["config"]["heads"] == 8
-    assert checkpoint["position_centroids"].shape == (3, 2, 3)
-    model, _ = load_checkpoint_model(out)
+    assert checkpoint["model_config"]["heads"] == 8
+    assert checkpoint["model"]["position_centroids"].shape == (3, 2, 3)
+    model = Predictor.from_checkpoint(out).model
     with torch.no_grad():
         outputs = model(reference["inputs"]["img"])
     expected, _ = reference_run
@@ -232,8 +256,6 @@ def test_convert_official_writes_a_weights_only_checkpoint(reference, reference_
 
 
 def test_convert_official_takes_a_centroids_object(reference, tmp_path):
-    from c2f.clustering import Centroids
-
     torch.save(reference["state_dict"], tmp_path / "official.pth")
     position = torch.randn(3, 2, 3).double().numpy()
     orientation = torch.randn(3, 2, 4).double().numpy()
@@ -241,5 +263,5 @@ def test_convert_official_takes_a_centroids_object(reference, tmp_path):
     out = convert_official(tmp_path / "official.pth", tmp_path / "converted.pt", centroids=centroids)
     checkpoint = torch.load(out, weights_only=True)
     assert checkpoint["scene_names"] == ["a", "b", "c"]
-    torch.testing.assert_close(checkpoint["position_centroids"], torch.from_numpy(position).float())
+    torch.testing.assert_close(checkpoint["model"]["position_centroids"], torch.from_numpy(position).float())
     torch.testing.assert_close(checkpoint["model"]["orientation_centroids"], torch.from_numpy(orientation).float())

@@ -70,7 +70,7 @@ def test_splits_sequence_names_paths_and_order(tmp_path):
     (tmp_path / "not-a-scene").mkdir()  # no TrainSplit.txt: ignored
     labels = prepare_7scenes(tmp_path)
     assert labels.scene_names == ["chess", "fire"]
-    rows = list(zip(labels.scene, labels.split, labels.seq, labels.img_path))
+    rows = list(zip(labels.scene, labels.split, labels.seq, labels.img_path, strict=True))
     assert rows == [
         ("chess", "train", "seq-01", "chess/seq-01/frame-000000.color.png"),
         ("chess", "train", "seq-01", "chess/seq-01/frame-000001.color.png"),
@@ -135,17 +135,20 @@ def _prepare_error(root) -> str:
     return str(error.value)
 
 
-@pytest.mark.parametrize("matrix_text, line_text", [
-    ("1 0 0 0\n0 1 0 0\n0 0 1 0\n", "3 lines of numbers"),
-    ("1 0 0 0\n0 1 0 0 5\n0 0 1 0\n0 0 0 1\n", "line 2: 5 values"),
-    ("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n0 0 0 1\n", "line 5: more than 4"),
-    ("1 0 0 0\n0 1 0 0\n0 0 1 x\n0 0 0 1\n", "line 3, value 4: 'x' is not a number"),
-    ("1 0 0 nan\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "line 1, value 4: 'nan' is not finite"),
-    ("1 0 0 0\n0 1 0 -inf\n0 0 1 0\n0 0 0 1\n", "line 2, value 4: '-inf' is not finite"),
-    ("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 1 1\n", "line 4: bottom row"),
-    ("1.1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "from the nearest rotation"),
-    ("-1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "determinant"),
-])
+@pytest.mark.parametrize(
+    "matrix_text, line_text",
+    [
+        ("1 0 0 0\n0 1 0 0\n0 0 1 0\n", "3 lines of numbers"),
+        ("1 0 0 0\n0 1 0 0 5\n0 0 1 0\n0 0 0 1\n", "line 2: 5 values"),
+        ("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n0 0 0 1\n", "line 5: more than 4"),
+        ("1 0 0 0\n0 1 0 0\n0 0 1 x\n0 0 0 1\n", "line 3, value 4: 'x' is not a number"),
+        ("1 0 0 nan\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "line 1, value 4: 'nan' is not finite"),
+        ("1 0 0 0\n0 1 0 -inf\n0 0 1 0\n0 0 0 1\n", "line 2, value 4: '-inf' is not finite"),
+        ("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 1 1\n", "line 4: bottom row"),
+        ("1.1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "from the nearest rotation"),
+        ("-1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "determinant"),
+    ],
+)
 def test_bad_pose_file_names_file_and_line(tmp_path, matrix_text, line_text):
     make_scene(tmp_path, "chess", frames=2)
     pose_path = tmp_path / "chess" / "seq-02" / "frame-000001.pose.txt"
@@ -260,11 +263,17 @@ def test_output_has_the_form_of_the_authors_csv(tmp_path, reference_dir):
         cv2.imwrite(str(image), TINY_IMAGE)
         position = [float(row[k]) for k in ("t1", "t2", "t3")]
         quaternion = [float(row[k]) for k in ("q1", "q2", "q3", "q4")]
-        write_pose(image.with_name(image.name.replace(".color.png", ".pose.txt")),
-                   g.pose_to_matrix(position, quaternion))
+        write_pose(
+            image.with_name(image.name.replace(".color.png", ".pose.txt")), g.pose_to_matrix(position, quaternion)
+        )
     labels = prepare_7scenes(tmp_path)
     for i, row in enumerate(reference):
-        assert [labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]] == \
-            [row["scene"], row["split"], row["seq"], row["img_path"]]
-        np.testing.assert_allclose(labels.poses[i], [float(row[k]) for k in ("t1", "t2", "t3", "q1", "q2", "q3", "q4")],
-                                   atol=2e-6)
+        assert [labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]] == [
+            row["scene"],
+            row["split"],
+            row["seq"],
+            row["img_path"],
+        ]
+        np.testing.assert_allclose(
+            labels.poses[i], [float(row[k]) for k in ("t1", "t2", "t3", "q1", "q2", "q3", "q4")], atol=2e-6
+        )

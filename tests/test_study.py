@@ -9,25 +9,38 @@ import sys
 import numpy as np
 import pytest
 import torch
+from conftest import REPO_ROOT, tiny_overrides
 
 from c2f.baselines import ImageRetrieval, PoseNetAPR, train_apr
+from c2f.checkpoint import read_checkpoint
+from c2f.config import TrainConfig, apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
-from c2f.evaluate import RECALL_THRESHOLDS, predict_dataset, recall_name
+from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, predict_dataset, recall_name
 from c2f.geometry import orientation_error_deg, position_error
-from conftest import REPO_ROOT, tiny_overrides
+from c2f.model import model_from_checkpoint
+from c2f.train import train
 
 
 def median_errors(predicted, true):
-    return (float(np.median(position_error(predicted[:, :3], true[:, :3]))),
-            float(np.median(orientation_error_deg(predicted[:, 3:], true[:, 3:]))))
+    return (
+        float(np.median(position_error(predicted[:, :3], true[:, :3]))),
+        float(np.median(orientation_error_deg(predicted[:, 3:], true[:, 3:]))),
+    )
 
 
 def one_scene(mini_data, train):
     labels = read_labels(mini_data / "train.csv")
     name = labels.scene_names[0]
-    return PoseDataset(labels.select(scenes=[name]), mini_data, train=train, scene_names=[name], resize=48, crop=48,
-                       color_jitter=(0.0, 0.0, 0.0, 0.0))
+    return PoseDataset(
+        labels.select(scenes=[name]),
+        mini_data,
+        train=train,
+        scene_names=[name],
+        resize=48,
+        crop=48,
+        color_jitter=(0.0, 0.0, 0.0, 0.0),
+    )
 
 
 def test_posenet_starts_at_the_mean_pose_and_training_lowers_its_error(mini_data):
@@ -40,7 +53,7 @@ def test_posenet_starts_at_the_mean_pose_and_training_lowers_its_error(mini_data
     before = median_errors(predict_dataset(model, eval_set)["pose"], eval_set.poses)
     mean_pose = np.tile(model.mean_pose.numpy(), (len(eval_set), 1))
     assert before == pytest.approx(median_errors(mean_pose, eval_set.poses), abs=1e-5)  # it starts at the mean
-    losses = train_apr(model, train_set, steps=60, batch_size=4, lr=1e-3, seed=0)
+    losses = train_apr(model, train_set, TrainConfig(batch_size=4, lr=1e-3), steps=60, seed=0)
     after = median_errors(predict_dataset(model, eval_set)["pose"], eval_set.poses)
     assert len(losses) == 60 and all(math.isfinite(v) for v in losses)
     assert np.mean(losses[-10:]) < np.mean(losses[:10])
@@ -109,7 +122,9 @@ def test_retrieval_neighbours_and_interpolation_match_independent_arithmetic():
         # Opposite signs are one rotation: the average lies between the two angles (about z,
         # at the weighted mean angle up to the chordal-mean error), not at a cancelled zero.
         first, second = angles[expected]
-        mean_angle = 2 * np.degrees(np.arctan2(abs(predicted["interpolated"][i, 6]), abs(predicted["interpolated"][i, 3])))
+        mean_angle = 2 * np.degrees(
+            np.arctan2(abs(predicted["interpolated"][i, 6]), abs(predicted["interpolated"][i, 3]))
+        )
         assert min(first, second) - 1e-6 <= mean_angle <= max(first, second) + 1e-6
         assert mean_angle == pytest.approx(weights @ angles[expected], abs=0.1)
         np.testing.assert_allclose(predicted["interpolated"][i, 4:6], 0.0, atol=1e-12)
@@ -117,23 +132,36 @@ def test_retrieval_neighbours_and_interpolation_match_independent_arithmetic():
 
 
 def test_transformer_training_lowers_the_error_with_and_without_clusters(mini_data, tmp_path):
-    from c2f.evaluate import evaluate_model
-    from c2f.model import load_checkpoint_model
-    from c2f.train import apply_overrides, load_preset, train
-
     for clusters in (0, 2):
         errors = []
         for steps in (1, 40):
             # The pretrained backbone: with a random one, eval-mode BatchNorm statistics (momentum
             # 0.01) are still those of initialisation after 40 steps, and eval means nothing.
-            config = apply_overrides(load_preset("tiny"), tiny_overrides(
-                epochs=40, max_steps=steps, **{"model.position_clusters": clusters,
-                                              "model.orientation_clusters": clusters,
-                                              "model.pretrained_backbone": True}))
-            last = train(config, mini_data, mini_data / "train.csv", tmp_path / f"k{clusters}-{steps}", log=lambda *_: None)
-            model, checkpoint = load_checkpoint_model(last)
-            report = evaluate_model(model, mini_data, mini_data / "train.csv", checkpoint["scene_names"], resize=48,
-                                    crop=48, progress=False)
+            config = apply_overrides(
+                load_preset("tiny"),
+                tiny_overrides(
+                    epochs=40,
+                    max_steps=steps,
+                    **{
+                        "model.position_clusters": clusters,
+                        "model.orientation_clusters": clusters,
+                        "model.pretrained_backbone": True,
+                    },
+                ),
+            )
+            last = train(
+                config, mini_data, mini_data / "train.csv", tmp_path / f"k{clusters}-{steps}", log=lambda *_: None
+            )
+            checkpoint = read_checkpoint(last)
+            report = evaluate_model(
+                model_from_checkpoint(checkpoint),
+                mini_data,
+                mini_data / "train.csv",
+                checkpoint["scene_names"],
+                resize=48,
+                crop=48,
+                progress=False,
+            )
             errors.append(report["average"]["median_position_m"])
         assert errors[1] < errors[0], (clusters, errors)
 
@@ -145,8 +173,12 @@ def test_quick_study_fills_every_row_and_column(tmp_path):
     study = run_accuracy(out=out, quick=True, repeats=2, log=None)
     saved = json.loads(out.read_text())
     assert saved["methods"] == list(METHODS) and saved["seeds"] == [0, 1] and saved["quick"] is True
-    statistics = ["median_position_m", "median_orientation_deg", "scene_accuracy",
-                  *(recall_name(m, d) for m, d in RECALL_THRESHOLDS)]
+    statistics = [
+        "median_position_m",
+        "median_orientation_deg",
+        "scene_accuracy",
+        *(recall_name(m, d) for m, d in RECALL_THRESHOLDS),
+    ]
     for method in METHODS:
         runs = saved["runs"][method]
         assert [run["seed"] for run in runs] == [0, 1]
@@ -160,7 +192,8 @@ def test_quick_study_fills_every_row_and_column(tmp_path):
             assert cell["mean"] == pytest.approx(np.mean(values))
             assert cell["std"] == pytest.approx(np.std(values, ddof=1))
         assert summary["average"]["median_position_m"]["mean"] == pytest.approx(
-            np.mean([run["average"]["median_position_m"] for run in runs]))
+            np.mean([run["average"]["median_position_m"] for run in runs])
+        )
     assert set(saved["scene_extent_m"]) == set(saved["scene_names"])
     assert all(extent > 0 for extent in saved["scene_extent_m"].values())
     # The per-scene APRs are told the scene; the others have to find it.
@@ -174,6 +207,11 @@ def test_quick_study_fills_every_row_and_column(tmp_path):
 
 
 def test_bench_accuracy_rejects_a_bad_repeat_count():
-    result = subprocess.run([sys.executable, "-m", "c2f", "bench", "accuracy", "--quick", "--repeats", "0"],
-                            cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "c2f", "bench", "accuracy", "--quick", "--repeats", "0"],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 2 and "--repeats must be at least 1" in result.stderr

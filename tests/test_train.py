@@ -10,14 +10,14 @@ import textwrap
 import numpy as np
 import pytest
 import torch
+from conftest import REFERENCE, REPO_ROOT, tiny_overrides
 
+from c2f.checkpoint import read_checkpoint as load_checkpoint
 from c2f.data.labels import read_labels, write_labels
 from c2f.errors import C2FError
 from c2f.model import model_from_checkpoint
 from c2f.official import load_official
-from c2f.model import read_checkpoint as load_checkpoint
-from c2f.train import EpochSampler, apply_overrides, load_preset, read_metrics, train
-from conftest import REFERENCE, REPO_ROOT, tiny_overrides
+from c2f.train import apply_overrides, load_preset, read_metrics, train
 
 
 def config_for_tests(**extra):
@@ -25,10 +25,11 @@ def config_for_tests(**extra):
 
 
 def test_overrides_parse_and_reject_unknown_fields():
-    config = apply_overrides(load_preset("tiny"), ["epochs=3", "model.d_model=48", "lr=1e-3", "freeze=[\"backbone.*\"]",
-                                                   "heads=2"])
-    assert config.epochs == 3 and config.model["d_model"] == 48 and config.lr == 1e-3
-    assert config.freeze == ["backbone.*"] and config.model["heads"] == 2
+    config = apply_overrides(
+        load_preset("tiny"), ["epochs=3", "model.d_model=48", "lr=1e-3", 'freeze=["backbone.*"]', "heads=2"]
+    )
+    assert config.epochs == 3 and config.model.d_model == 48 and config.lr == 1e-3
+    assert config.freeze == ["backbone.*"] and config.model.heads == 2
     with pytest.raises(C2FError, match="unknown setting 'epoch'"):
         apply_overrides(config, ["epoch=3"])
     with pytest.raises(C2FError, match="expected FIELD=VALUE"):
@@ -42,25 +43,11 @@ def test_paper_presets_hold_the_papers_hyper_parameters():
     for config in (seven, cambridge):
         assert config.batch_size == 8 and config.lr == 1e-4 and config.adam_eps == 1e-10
         assert config.adam_betas == [0.9, 0.999] and config.weight_decay == 1e-4
-        assert config.model["backbone"] == "efficientnet-b0" and config.model["d_model"] == 256
+        assert config.model.backbone == "efficientnet-b0" and config.model.d_model == 256
     assert (seven.s_x, seven.s_q, seven.lr_step) == (0.0, -3.0, 10)
-    assert (seven.model["position_clusters"], seven.model["orientation_clusters"]) == (1, 2)
+    assert (seven.model.position_clusters, seven.model.orientation_clusters) == (1, 2)
     assert (cambridge.s_x, cambridge.s_q, cambridge.lr_step) == (-3.0, -6.5, 200)
-    assert (cambridge.model["position_clusters"], cambridge.model["orientation_clusters"]) == (4, 4)
-
-
-def test_sampler_splits_global_batches_across_processes():
-    scene_ids = np.repeat([0, 1, 2], [5, 3, 9])
-    single = list(EpochSampler(scene_ids, batch_size=4, seed=7))
-    ranks = [list(EpochSampler(scene_ids, batch_size=2, seed=7, rank=r, world_size=2)) for r in range(2)]
-    merged = [item for step in range(len(single) // 4) for r in range(2) for item in ranks[r][2 * step:2 * step + 2]]
-    assert merged == single
-    resumed = EpochSampler(scene_ids, batch_size=4, seed=7)
-    resumed.set_epoch(0, start_step=2)
-    assert list(resumed) == single[8:]
-    other_epoch = EpochSampler(scene_ids, batch_size=4, seed=7)
-    other_epoch.set_epoch(1)
-    assert [r for r, _ in other_epoch] != [r for r, _ in single]
+    assert (cambridge.model.position_clusters, cambridge.model.orientation_clusters) == (4, 4)
 
 
 def test_short_training_lowers_the_loss(mini_data, tmp_path):
@@ -70,14 +57,25 @@ def test_short_training_lowers_the_loss(mini_data, tmp_path):
     losses = [m["total"] for m in metrics if "total" in m]
     assert all(np.isfinite(losses))
     assert np.mean(losses[-4:]) < np.mean(losses[:4]) - 0.5
-    for key in ("step", "epoch", "pose", "position", "orientation", "scene_nll", "position_cluster_nll",
-                "orientation_cluster_nll", "s_x", "s_q", "lr", "images_per_s"):
+    for key in (
+        "step",
+        "epoch",
+        "pose",
+        "position",
+        "orientation",
+        "scene_nll",
+        "position_cluster_nll",
+        "orientation_cluster_nll",
+        "s_x",
+        "s_q",
+        "lr",
+        "images_per_s",
+    ):
         assert key in metrics[-1]
     checkpoint = load_checkpoint(last)
-    for key in ("model", "optimizer", "scheduler", "loss", "epoch", "step", "rng", "config", "scene_names",
-                "position_centroids", "orientation_centroids"):
-        assert key in checkpoint
-    assert checkpoint["step"] == losses.__len__() and checkpoint["position_centroids"].shape == (2, 2, 3)
+    assert set(checkpoint) == {"format", "model", "model_config", "train_config", "scene_names", "resume"}
+    assert set(checkpoint["resume"]) == {"optimizer", "scheduler", "loss", "epoch", "step", "rng"}
+    assert checkpoint["resume"]["step"] == len(losses) and checkpoint["model"]["position_centroids"].shape == (2, 2, 3)
     with pytest.raises(C2FError, match="exists: pass --resume"):
         train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
 
@@ -97,8 +95,14 @@ RUN_SCRIPT = textwrap.dedent("""
 
 
 def run_training(args, env=None):
-    return subprocess.run([sys.executable, "-c", RUN_SCRIPT, *map(str, args)], cwd=REPO_ROOT,
-                          capture_output=True, text=True, env={**os.environ, **(env or {})}, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-c", RUN_SCRIPT, *map(str, args)],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+        timeout=600,
+    )
 
 
 def test_resume_after_sigkill_mid_epoch_gives_the_same_weights(mini_data, tmp_path):
@@ -108,19 +112,19 @@ def test_resume_after_sigkill_mid_epoch_gives_the_same_weights(mini_data, tmp_pa
     killed = run_training([mini_data, tmp_path / "killed", 5, "fresh", *overrides])
     assert killed.returncode == -signal.SIGKILL
     interrupted = load_checkpoint(tmp_path / "killed" / "last.pt")
-    steps_per_epoch = load_checkpoint(tmp_path / "whole" / "last.pt")["step"] // 2
-    assert interrupted["step"] == 3 and 0 < interrupted["step"] < steps_per_epoch  # mid-epoch
+    steps_per_epoch = load_checkpoint(tmp_path / "whole" / "last.pt")["resume"]["step"] // 2
+    assert interrupted["resume"]["step"] == 3 and 0 < interrupted["resume"]["step"] < steps_per_epoch  # mid-epoch
     resumed = run_training([mini_data, tmp_path / "killed", -1, "resume", *overrides])
     assert resumed.returncode == 0, resumed.stderr
     a = load_checkpoint(tmp_path / "whole" / "last.pt")
     b = load_checkpoint(tmp_path / "killed" / "last.pt")
-    assert a["step"] == b["step"]
+    assert a["resume"]["step"] == b["resume"]["step"]
     for key, value in a["model"].items():
         assert torch.equal(value, b["model"][key]), key
-    assert torch.equal(a["loss"]["s_x"], b["loss"]["s_x"])
+    assert torch.equal(a["resume"]["loss"]["s_x"], b["resume"]["loss"]["s_x"])
     # the metrics log has every step exactly once
     steps = [m["step"] for m in read_metrics(tmp_path / "killed") if "total" in m]
-    assert steps == list(range(1, a["step"] + 1))
+    assert steps == list(range(1, a["resume"]["step"] + 1))
 
 
 def test_two_gloo_processes_match_one_process_with_the_same_global_batch(mini_data, tmp_path):
@@ -130,22 +134,47 @@ def test_two_gloo_processes_match_one_process_with_the_same_global_batch(mini_da
     assert one.returncode == 0, one.stderr
     script = tmp_path / "run.py"
     script.write_text(RUN_SCRIPT)
-    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
-                          str(29500 + os.getpid() % 1000), str(script), str(mini_data), str(tmp_path / "two"), "-1",
-                          "fresh", *tiny_overrides(batch_size=2, **common)],
-                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=600,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    two = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            str(29500 + os.getpid() % 1000),
+            str(script),
+            str(mini_data),
+            str(tmp_path / "two"),
+            "-1",
+            "fresh",
+            *tiny_overrides(batch_size=2, **common),
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert two.returncode == 0, two.stderr[-3000:]
     a, b = load_checkpoint(tmp_path / "one" / "last.pt"), load_checkpoint(tmp_path / "two" / "last.pt")
-    assert a["step"] == b["step"] > 0
-    change = sum(float((a["model"][k].float() - b["model"][k].float()).norm() ** 2) for k in a["model"]
-                 if a["model"][k].is_floating_point()) ** 0.5
-    total = sum(float(a["model"][k].float().norm() ** 2) for k in a["model"] if a["model"][k].is_floating_point()) ** 0.5
+    assert a["resume"]["step"] == b["resume"]["step"] > 0
+    change = (
+        sum(
+            float((a["model"][k].float() - b["model"][k].float()).norm() ** 2)
+            for k in a["model"]
+            if a["model"][k].is_floating_point()
+        )
+        ** 0.5
+    )
+    total = (
+        sum(float(a["model"][k].float().norm() ** 2) for k in a["model"] if a["model"][k].is_floating_point()) ** 0.5
+    )
     # BatchNorm sees 2 images per process instead of 4, so the runs differ slightly, not more
     assert change < 0.02 * total, (change, total)
     # only rank 0 wrote the log, once per step
     steps = [m["step"] for m in read_metrics(tmp_path / "two") if "total" in m]
-    assert steps == list(range(1, b["step"] + 1))
+    assert steps == list(range(1, b["resume"]["step"] + 1))
 
 
 def test_truncated_and_foreign_checkpoints_give_clear_errors(mini_data, tmp_path):
@@ -165,7 +194,9 @@ def test_truncated_and_foreign_checkpoints_give_clear_errors(mini_data, tmp_path
 
     labels = (mini_data / "test.csv").read_text().splitlines()
     scene = labels[1].split(",")[0]
-    (tmp_path / "foreign.csv").write_text("\n".join([labels[0]] + [l.replace(scene, "elsewhere", 1) for l in labels[1:]]))
+    (tmp_path / "foreign.csv").write_text(
+        "\n".join([labels[0]] + [line.replace(scene, "elsewhere", 1) for line in labels[1:]])
+    )
     with pytest.raises(C2FError, match="scene 'elsewhere' is not one of the model's scenes"):
         evaluate_checkpoint(last, mini_data, tmp_path / "foreign.csv", progress=False)
 
@@ -185,21 +216,32 @@ def test_predict_and_evaluate_agree(mini_data, tmp_path):
     predicted = predict_images(last, [mini_data / first[0]])[0]
     assert predicted["scene"] == first[2]
     np.testing.assert_allclose(predicted["t"] + predicted["q"], [float(v) for v in first[3:10]], atol=1e-5)
-    result = subprocess.run([sys.executable, "-m", "c2f", "predict", "--checkpoint", str(last), str(mini_data / first[0])],
-                            cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-m", "c2f", "predict", "--checkpoint", str(last), str(mini_data / first[0])],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     line = json.loads(result.stdout.strip().splitlines()[-1])
     assert set(line) == {"image", "scene", "t", "q"} and line["scene"] == first[2]
     # The prepared fp32 model (--fast) reports the same errors; the report says which model ran.
-    fast = evaluate_checkpoint(last, mini_data, mini_data / "test.csv", tmp_path / "fast.json", progress=False,
-                               dtype=torch.float32)
+    fast = evaluate_checkpoint(
+        last, mini_data, mini_data / "test.csv", tmp_path / "fast.json", progress=False, dtype=torch.float32
+    )
     assert json.loads((tmp_path / "fast.json").read_text())["inference_dtype"] == "float32"
     assert saved["inference_dtype"] is None
     for name, values in report["scenes"].items():
         assert fast["scenes"][name]["median_position_m"] == pytest.approx(values["median_position_m"], abs=1e-5)
         assert fast["scenes"][name]["scene_accuracy"] == values["scene_accuracy"]
-    result = subprocess.run([sys.executable, "-m", "c2f", "predict", "--fast", "--checkpoint", str(last),
-                             str(mini_data / first[0])], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-m", "c2f", "predict", "--fast", "--checkpoint", str(last), str(mini_data / first[0])],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     fast_line = json.loads(result.stdout.strip().splitlines()[-1])
     np.testing.assert_allclose(fast_line["t"] + fast_line["q"], line["t"] + line["q"], atol=1e-5)
@@ -208,21 +250,39 @@ def test_predict_and_evaluate_agree(mini_data, tmp_path):
 def test_initialise_from_ms_transformer_and_freeze_by_pattern(mini_data, tmp_path):
     """c2f starts from an MS-Transformer run (the paper's recipe); frozen parameters never move."""
     quiet = {"log": lambda *_: None}
-    ms = train(config_for_tests(epochs=1, **{"model.position_clusters": 0, "model.orientation_clusters": 0}),
-               mini_data, mini_data / "train.csv", tmp_path / "ms", **quiet)
+    ms = train(
+        config_for_tests(epochs=1, **{"model.position_clusters": 0, "model.orientation_clusters": 0}),
+        mini_data,
+        mini_data / "train.csv",
+        tmp_path / "ms",
+        **quiet,
+    )
     ms_weights = load_checkpoint(ms)["model"]
-    c2f = train(config_for_tests(epochs=1, init_from=str(ms), freeze='["backbone.*","position_transformer.*"]'),
-                mini_data, mini_data / "train.csv", tmp_path / "c2f", **quiet)
+    c2f = train(
+        config_for_tests(epochs=1, init_from=str(ms), freeze='["backbone.*","position_transformer.*"]'),
+        mini_data,
+        mini_data / "train.csv",
+        tmp_path / "c2f",
+        **quiet,
+    )
     weights = load_checkpoint(c2f)["model"]
-    frozen = [k for k in weights if k.startswith(("backbone.", "position_transformer.")) and "running" not in k
-              and "num_batches" not in k]
+    frozen = [
+        k
+        for k in weights
+        if k.startswith(("backbone.", "position_transformer.")) and "running" not in k and "num_batches" not in k
+    ]
     assert frozen and all(torch.equal(weights[k], ms_weights[k]) for k in frozen)
     moved = [k for k in weights if k.startswith("orientation_transformer.") and weights[k].is_floating_point()]
     assert any(not torch.equal(weights[k], ms_weights[k]) for k in moved)
     assert weights["position_cluster_classifier.weight"].shape[0] == 2  # the new heads exist and were trained
-    with pytest.raises(C2FError, match="match no parameter"):
-        train(config_for_tests(epochs=1, freeze='["nothing.*"]'), mini_data, mini_data / "train.csv",
-              tmp_path / "bad", **quiet)
+    with pytest.raises(C2FError, match="matches no parameter"):
+        train(
+            config_for_tests(epochs=1, freeze='["nothing.*"]'),
+            mini_data,
+            mini_data / "train.csv",
+            tmp_path / "bad",
+            **quiet,
+        )
 
 
 @pytest.mark.parametrize("clusters", [2, 0])
@@ -232,15 +292,16 @@ def test_negating_label_quaternions_changes_no_trained_weight(mini_data, tmp_pat
     flipped.orientation[::3] *= -1.0  # a third of the rows, the same rotations
     write_labels(flipped, tmp_path / "flipped.csv")
     assert not np.array_equal(read_labels(tmp_path / "flipped.csv").orientation, labels.orientation)
-    config = config_for_tests(epochs=1, deterministic=True, **{"model.position_clusters": clusters,
-                                                               "model.orientation_clusters": clusters})
+    config = config_for_tests(
+        epochs=1, deterministic=True, **{"model.position_clusters": clusters, "model.orientation_clusters": clusters}
+    )
     quiet = dict(log=lambda *_: None)
     a = load_checkpoint(train(config, mini_data, mini_data / "train.csv", tmp_path / "as_is", **quiet))
     b = load_checkpoint(train(config, mini_data, tmp_path / "flipped.csv", tmp_path / "flipped", **quiet))
-    assert a["step"] == b["step"] > 0
+    assert a["resume"]["step"] == b["resume"]["step"] > 0
     for key, value in a["model"].items():
         assert torch.equal(value, b["model"][key]), key
-    assert torch.equal(a["loss"]["s_q"], b["loss"]["s_q"])
+    assert torch.equal(a["resume"]["loss"]["s_q"], b["resume"]["loss"]["s_q"])
 
 
 @pytest.fixture(scope="module")
@@ -251,14 +312,24 @@ def run_from_authors_weights(mini_data, tmp_path_factory):
     reference = torch.load(REFERENCE / "official_c2f_small.pt", weights_only=True)
     folder = tmp_path_factory.mktemp("authors_init")
     torch.save(reference["state_dict"], folder / "authors.pth")
-    sizes = {"model.backbone": "efficientnet-b0", "model.d_model": 256, "model.feedforward": 256,
-             "model.head_hidden": 1024, **{f"model.{branch}_{stack}_layers": 1 for branch in ("position", "orientation")
-                                            for stack in ("encoder", "decoder")}}
+    sizes = {
+        "model.backbone": "efficientnet-b0",
+        "model.d_model": 256,
+        "model.feedforward": 256,
+        "model.head_hidden": 1024,
+        **{
+            f"model.{branch}_{stack}_layers": 1
+            for branch in ("position", "orientation")
+            for stack in ("encoder", "decoder")
+        },
+    }
     overrides = tiny_overrides(epochs=1, **sizes)
-    overrides += [f"init_from={folder / 'authors.pth'}", 'freeze=["backbone._conv_stem.*", "backbone._bn0.*", '
-                  '"backbone._blocks.0.*", "backbone._blocks.1.*"]']
+    overrides += [
+        f"init_from={folder / 'authors.pth'}",
+        'freeze=["backbone._conv_stem.*", "backbone._bn0.*", "backbone._blocks.0.*", "backbone._blocks.1.*"]',
+    ]
     config = apply_overrides(load_preset("tiny"), overrides)
-    assert config.model["heads"] == 4
+    assert config.model.heads == 4
     lines = []
     last = train(config, mini_data, mini_data / "train.csv", folder / "run", log=lines.append)
     return load_official(reference["state_dict"]).state_dict(), load_checkpoint(last), lines
@@ -274,12 +345,16 @@ def test_initialising_from_the_authors_weights_keeps_their_8_heads(run_from_auth
 def test_frozen_batch_norm_statistics_do_not_move(run_from_authors_weights):
     initial, checkpoint, _ = run_from_authors_weights
     trained = checkpoint["model"]
-    for name in ("backbone._bn0.running_mean", "backbone._blocks.1._bn1.running_var",
-                 "backbone._blocks.0._depthwise_conv.weight"):
+    for name in (
+        "backbone._bn0.running_mean",
+        "backbone._blocks.1._bn1.running_var",
+        "backbone._blocks.0._depthwise_conv.weight",
+    ):
         assert torch.equal(trained[name], initial[name]), name
     # the trainable blocks' statistics did move, so the comparison can fail
-    assert not torch.allclose(trained["backbone._blocks.3._bn1.running_mean"],
-                              initial["backbone._blocks.3._bn1.running_mean"])
+    assert not torch.allclose(
+        trained["backbone._blocks.3._bn1.running_mean"], initial["backbone._blocks.3._bn1.running_mean"]
+    )
 
 
 def test_paper_presets_name_their_row_and_warn_without_a_starting_model(mini_data, tmp_path):

@@ -199,8 +199,8 @@ def test_gradients_reach_every_parameter_that_can_matter():
             continue
         if name.startswith("decoder.layers.0.self_attn.in_proj"):
             # (zero up to rounding: the equal scores are not bit-equal after the projections)
-            assert gradient[: 2 * D_MODEL].abs().max() <= 1e-4 * gradient[2 * D_MODEL:].abs().max(), name
-            gradient = gradient[2 * D_MODEL:]
+            assert gradient[: 2 * D_MODEL].abs().max() <= 1e-4 * gradient[2 * D_MODEL :].abs().max(), name
+            gradient = gradient[2 * D_MODEL :]
         assert gradient.abs().max() > 0, name
     assert src.grad.abs().max() > 0
 

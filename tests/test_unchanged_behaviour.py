@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from c2f.model import read_checkpoint
-from c2f.train import apply_overrides, load_preset, train
 from conftest import tiny_overrides
+
+from c2f.checkpoint import read_checkpoint
+from c2f.train import apply_overrides, load_preset, train
 
 RECORDED = json.loads((Path(__file__).parent / "data" / "before_relayout.json").read_text())
 
@@ -24,8 +24,9 @@ def test_the_renderer_writes_the_bytes_recorded_before_the_re_layout(mini_data):
 
 def test_one_deterministic_epoch_gives_the_weights_recorded_before_the_re_layout(mini_data, tmp_path):
     config = apply_overrides(load_preset("tiny"), tiny_overrides(epochs=1, deterministic=True))
-    weights = read_checkpoint(train(config, mini_data, mini_data / "train.csv", tmp_path / "run",
-                                    log=lambda *_: None))["model"]
+    weights = read_checkpoint(train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None))[
+        "model"
+    ]
     floating = {name for name, tensor in weights.items() if tensor.is_floating_point()}
     assert floating == set(RECORDED["weights"])
     for name, (total, norm) in RECORDED["weights"].items():
@@ -33,5 +34,10 @@ def test_one_deterministic_epoch_gives_the_weights_recorded_before_the_re_layout
         # tight enough that one changed sample, crop or dropout mask moves it; loose enough for
         # another CPU's summation order
         tolerance = 1e-5 * (1.0 + norm)
-        np.testing.assert_allclose([float(tensor.sum()), float(torch.linalg.vector_norm(tensor))], [total, norm],
-                                   rtol=0, atol=tolerance, err_msg=name)
+        np.testing.assert_allclose(
+            [float(tensor.sum()), float(torch.linalg.vector_norm(tensor))],
+            [total, norm],
+            rtol=0,
+            atol=tolerance,
+            err_msg=name,
+        )

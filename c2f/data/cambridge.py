@@ -54,35 +54,41 @@ def read_split_file(path: Path, scene: str, split: str, check_images: bool = Tru
     The second header line must mention ``ImageFile`` (a file without the three header lines
     would otherwise silently lose its first rows). Blank lines after the header are skipped.
     """
-    lines = read_text_lines(path, "file", f"each Cambridge scene needs {SPLIT_FILES['train']} and "
-                                          f"{SPLIT_FILES['test']}")
+    lines = read_text_lines(
+        path, "file", f"each Cambridge scene needs {SPLIT_FILES['train']} and {SPLIT_FILES['test']}"
+    )
     if len(lines) < 2 or "imagefile" not in lines[1].lower():
-        raise C2FError(f"{path}, line 2: expected the header 'ImageFile, Camera Position "
-                       f"[X Y Z W P Q R]' (the file must start with {HEADER_LINES} header lines)")
+        raise C2FError(
+            f"{path}, line 2: expected the header 'ImageFile, Camera Position "
+            f"[X Y Z W P Q R]' (the file must start with {HEADER_LINES} header lines)"
+        )
     rows = []
     for line_number, line in enumerate(lines[HEADER_LINES:], start=HEADER_LINES + 1):
         fields = line.split()
         if not fields:
             continue
         if len(fields) != len(FIELDS):
-            raise C2FError(f"{path}, line {line_number}: {len(fields)} fields, expected "
-                           f"{len(FIELDS)} ({' '.join(FIELDS)})")
+            raise C2FError(
+                f"{path}, line {line_number}: {len(fields)} fields, expected {len(FIELDS)} ({' '.join(FIELDS)})"
+            )
         image = fields[0].replace("\\", "/")
         if "/" not in image.strip("/") or image.startswith("/"):
-            raise C2FError(f"{path}, line {line_number}, field 'ImageFile': '{fields[0]}' is not "
-                           f"a relative path of the form <sequence folder>/<image>")
-        values = [parse_finite(text, f"{path}, line {line_number}, field '{name}'")
-                  for name, text in zip(FIELDS[1:], fields[1:])]
+            raise C2FError(
+                f"{path}, line {line_number}, field 'ImageFile': '{fields[0]}' is not "
+                f"a relative path of the form <sequence folder>/<image>"
+            )
+        values = [
+            parse_finite(text, f"{path}, line {line_number}, field '{name}'")
+            for name, text in zip(FIELDS[1:], fields[1:], strict=True)
+        ]
         quaternion = np.array(values[3:])
         norm = float(np.linalg.norm(quaternion))
         if norm < MIN_QUATERNION_NORM:
             raise C2FError(f"{path}, line {line_number}, fields 'W'..'R': zero-norm quaternion")
         if check_images and not (path.parent / image).is_file():
-            raise C2FError(f"{path}, line {line_number}, field 'ImageFile': image "
-                           f"{path.parent / image} not found")
+            raise C2FError(f"{path}, line {line_number}, field 'ImageFile': image {path.parent / image} not found")
         seq = image.rsplit("/", 1)[0]
-        rows.append((scene, split, seq, f"{scene}/{image}", np.array(values[:3]), quaternion / norm,
-                     line_number))
+        rows.append((scene, split, seq, f"{scene}/{image}", np.array(values[:3]), quaternion / norm, line_number))
     if not rows:
         raise C2FError(f"{path}: no image rows after the {HEADER_LINES} header lines")
     return rows
@@ -97,12 +103,19 @@ def prepare_cambridge(root, scenes=None, check_images: bool = True) -> Labels:
     """
     root = Path(root)
     names = scene_folders(root, SPLIT_FILES["train"], scenes, "Cambridge", "KingsCollege")
-    rows = [row for name in names for split, file_name in SPLIT_FILES.items()
-            for row in read_split_file(root / name / file_name, name, split, check_images)]
+    rows = [
+        row
+        for name in names
+        for split, file_name in SPLIT_FILES.items()
+        for row in read_split_file(root / name / file_name, name, split, check_images)
+    ]
     return Labels(
-        scene=[r[0] for r in rows], split=[r[1] for r in rows], seq=[r[2] for r in rows],
+        scene=[r[0] for r in rows],
+        split=[r[1] for r in rows],
+        seq=[r[2] for r in rows],
         img_path=[r[3] for r in rows],
-        position=np.array([r[4] for r in rows]), orientation=np.array([r[5] for r in rows]),
+        position=np.array([r[4] for r in rows]),
+        orientation=np.array([r[5] for r in rows]),
         source=f"<Cambridge labels prepared from {root}>",
     )
 

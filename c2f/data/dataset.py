@@ -1,39 +1,23 @@
 """The torch ``Dataset`` over a labels table, and its image transforms (OpenCV and numpy only).
 
-An item is a dict::
+An item is a dict: ``image`` (3×crop×crop float32, RGB, ImageNet-normalised), ``pose`` (7 float32
+[x, y, z, qw, qx, qy, qz], q on its centroid's hemisphere, see
+:func:`c2f.clustering.orientation_targets`), ``scene`` (index into ``dataset.scene_names``),
+``position_cluster`` / ``orientation_cluster`` (with cluster targets) and ``index`` (the row).
 
-    image                3×crop×crop float32, RGB, ImageNet mean/std normalised
-    pose                 7 float32 [x, y, z, qw, qx, qy, qz]; q on the hemisphere of its
-                         centroid (w >= 0 without centroids), see c2f.clustering.orientation_targets
-    scene                int64 index into ``dataset.scene_names``
-    position_cluster     int64 (only when centroids are given)
-    orientation_cluster  int64 (only when centroids are given)
-    index                int64 row of the labels table
+The transforms are the authors' torchvision pipelines rewritten with OpenCV, so the project does
+not depend on torchvision: train = shorter side to ``resize`` (256) → random ``crop`` (224) →
+colour jitter (brightness, contrast, saturation 0.5, hue 0.2) → normalise; test = resize →
+centre crop → normalise. Every random draw uses torch's generator, so ``torch.manual_seed``
+makes a run repeatable and DataLoader workers draw different crops.
 
-The transforms are the authors' torchvision pipelines, rewritten with OpenCV so the project
-does not depend on torchvision:
+Differences from the authors' (torchvision) pipeline:
 
-* train: resize the shorter side to ``resize`` (256) → random ``crop`` (224) → colour jitter
-  (brightness, contrast, saturation 0.5, hue 0.2) → normalise;
-* test: resize → centre crop → normalise.
-
-Every random draw uses torch's generator (``torch.randint``, ``torch.rand``, ``torch.randperm``),
-so ``torch.manual_seed`` makes a run repeatable and DataLoader workers, which torch seeds one by
-one, draw different crops.
-
-Differences from the authors' (torchvision) pipeline, and why:
-
-* Resizing down uses ``cv2.INTER_AREA`` (an area average), up ``cv2.INTER_LINEAR``. torchvision
-  resizes PIL images with an antialiased bilinear filter; OpenCV's bilinear filter does not
-  antialias when shrinking, and the area filter is OpenCV's closest match. Pixel values
-  therefore differ slightly from torchvision's; the geometry (output size, crop offsets) is
-  torchvision's exactly.
-* Colour jitter works on float images in [0, 1] and clips after each step; torchvision's PIL
-  path rounds to 8 bits after each step. The factors, their ranges and the random order of the
-  four steps follow torchvision's ``ColorJitter``.
-* Scene equalisation (:func:`equalized_indices`, :class:`EqualizedSceneSampler`) gives every
-  scene *exactly* as many draws per epoch as the largest scene has rows; the authors' dataset
-  gives equal counts only in expectation (see :func:`equalized_indices`).
+* Shrinking uses ``cv2.INTER_AREA``, enlarging ``cv2.INTER_LINEAR``: OpenCV's bilinear filter
+  does not antialias like torchvision's PIL path, and the area filter is its closest match.
+  Pixel values differ slightly; the geometry (sizes, crop offsets) is torchvision's exactly.
+* Colour jitter works on floats in [0, 1] and clips after each step, where PIL rounds to 8 bits;
+  the factors, their ranges and the random order of the four steps are torchvision's.
 """
 
 from __future__ import annotations
@@ -43,20 +27,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import Dataset, Sampler
+from torch.utils.data import Dataset
 
-from c2f.clustering import assign_clusters, orientation_targets
+from c2f.backbone import IMAGENET_MEAN, IMAGENET_STD
 from c2f.data.labels import Labels, check_images_exist, read_labels
 from c2f.errors import C2FError
+from c2f.geometry import canonical_quaternion
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+# the normalisation the ImageNet weights expect, defined once in c2f.backbone
+_MEAN = np.array(IMAGENET_MEAN, dtype=np.float32)
+_STD = np.array(IMAGENET_STD, dtype=np.float32)
 #: ITU-R 601 luma weights, as torchvision's ``rgb_to_grayscale`` uses them.
 GRAY_WEIGHTS = np.array([0.2989, 0.587, 0.114], dtype=np.float32)
 DEFAULT_JITTER = (0.5, 0.5, 0.5, 0.2)
 
 
 # ----------------------------------------------------------------------------- geometry of images
+
 
 def resized_size(height: int, width: int, size: int) -> tuple[int, int]:
     """``(new_height, new_width)`` with the shorter side ``size`` (torchvision's ``Resize(int)``:
@@ -89,7 +76,7 @@ def center_crop(image: np.ndarray, size: int) -> np.ndarray:
     height, width = image.shape[:2]
     top = int(round((height - size) / 2.0))
     left = int(round((width - size) / 2.0))
-    return image[top:top + size, left:left + size]
+    return image[top : top + size, left : left + size]
 
 
 def random_crop(image: np.ndarray, size: int, generator: torch.Generator | None = None) -> np.ndarray:
@@ -98,10 +85,11 @@ def random_crop(image: np.ndarray, size: int, generator: torch.Generator | None 
     height, width = image.shape[:2]
     top = int(torch.randint(0, height - size + 1, (1,), generator=generator))
     left = int(torch.randint(0, width - size + 1, (1,), generator=generator))
-    return image[top:top + size, left:left + size]
+    return image[top : top + size, left : left + size]
 
 
 # ----------------------------------------------------------------------------- colour jitter
+
 
 def grayscale(image: np.ndarray) -> np.ndarray:
     """H×W×1 luma of an RGB float image."""
@@ -181,9 +169,10 @@ class ColorJitter:
 
 # ----------------------------------------------------------------------------- normalisation
 
+
 def normalize(image: np.ndarray) -> torch.Tensor:
     """H×W×3 RGB float image in [0, 1] → 3×H×W float32 tensor ``(x − mean) / std``."""
-    normalised = (np.asarray(image, dtype=np.float32) - IMAGENET_MEAN) / IMAGENET_STD
+    normalised = (np.asarray(image, dtype=np.float32) - _MEAN) / _STD
     return torch.from_numpy(np.ascontiguousarray(normalised.transpose(2, 0, 1)))
 
 
@@ -194,7 +183,7 @@ def denormalize(image_tensor) -> np.ndarray:
     image = np.asarray(image_tensor, dtype=np.float32)
     if image.ndim != 3 or image.shape[0] != 3:
         raise ValueError(f"denormalize takes a 3×H×W image, got shape {image.shape}")
-    rgb = image.transpose(1, 2, 0) * IMAGENET_STD + IMAGENET_MEAN
+    rgb = image.transpose(1, 2, 0) * _STD + _MEAN
     return np.clip(np.rint(rgb * 255.0), 0, 255).astype(np.uint8)
 
 
@@ -227,18 +216,8 @@ class PoseTransform:
         return f"PoseTransform({kind}, resize={self.resize}, crop={self.crop})"
 
 
-def train_transform(resize: int = 256, crop: int = 224, jitter=DEFAULT_JITTER) -> PoseTransform:
-    return PoseTransform(True, resize, crop, jitter)
-
-
-def test_transform(resize: int = 256, crop: int = 224) -> PoseTransform:
-    return PoseTransform(False, resize, crop)
-
-
-test_transform.__test__ = False  # a factory, not a test: keep pytest from collecting it
-
-
 # ----------------------------------------------------------------------------- the dataset
+
 
 def read_rgb(path: Path) -> np.ndarray | None:
     """H×W×3 RGB uint8 of an image file, or ``None`` when OpenCV cannot decode it."""
@@ -257,15 +236,26 @@ class PoseDataset(Dataset):
 
     ``labels`` is a table or a CSV path (read with :func:`~c2f.data.labels.read_labels`);
     ``split`` keeps one split. ``scene_names`` fixes the scene order, i.e. what ``scene`` index
-    means: by default the centroids' scene names when ``centroids`` are given (the model's
-    order), else the table's sorted unique names (the authors' convention). Every row's scene
-    must be among them. ``centroids`` (a :class:`c2f.clustering.Centroids`) add each row's
-    nearest position / orientation cluster. Every image file must exist when the dataset is made.
+    means: by default the targets' scene names when ``targets`` are given (the model's order),
+    else the table's sorted unique names (the authors' convention). Every row's scene must be
+    among them. ``targets`` (:func:`c2f.clustering.cluster_targets` of the same rows) add each
+    row's position / orientation cluster and put its quaternion on its centroid's hemisphere;
+    without them the quaternion is made canonical (w >= 0), so the label file's sign never
+    matters. Every image file must exist when the dataset is made.
     """
 
-    def __init__(self, labels: Labels | str | Path, data_root, train: bool, scene_names=None,
-                 centroids=None, resize: int = 256, crop: int = 224, color_jitter=DEFAULT_JITTER,
-                 split: str | None = None):
+    def __init__(
+        self,
+        labels: Labels | str | Path,
+        data_root,
+        train: bool,
+        scene_names=None,
+        targets=None,
+        resize: int = 256,
+        crop: int = 224,
+        color_jitter=DEFAULT_JITTER,
+        split: str | None = None,
+    ):
         if isinstance(labels, Labels):
             table = labels.select(split=split) if split is not None else labels
         else:
@@ -273,22 +263,28 @@ class PoseDataset(Dataset):
         if len(table) == 0:
             what = f" in split '{split}'" if split else ""
             raise C2FError(f"{table.source}: no rows{what}")
-        if centroids is not None and scene_names is not None and list(scene_names) != centroids.scene_names:
-            raise C2FError(f"scene names {list(scene_names)} differ from the centroids' scene names "
-                           f"{centroids.scene_names}: scene indices would not match the centroids")
+        if targets is not None:
+            if len(targets) != len(table):
+                raise ValueError(
+                    f"cluster targets of {len(targets)} rows for a table of {len(table)}: "
+                    "compute them on the dataset's own rows"
+                )
+            if scene_names is not None and list(scene_names) != list(targets.scene_names):
+                raise C2FError(
+                    f"scene names {list(scene_names)} differ from the centroids' scene names "
+                    f"{list(targets.scene_names)}: scene indices would not match the centroids"
+                )
         if scene_names is None:
-            scene_names = centroids.scene_names if centroids is not None else table.scene_names
+            scene_names = targets.scene_names if targets is not None else table.scene_names
         self.labels = table
         self.data_root = Path(data_root)
         self.scene_names = list(scene_names)
         self.scene_ids = table.scene_ids(self.scene_names)
         check_images_exist(table, self.data_root)
-        self.position_clusters = self.orientation_clusters = None
-        if centroids is not None:
-            self.position_clusters, self.orientation_clusters = assign_clusters(table, centroids)
-        # the quaternion sign of the label file must not matter: see orientation_targets
-        targets = orientation_targets(table, centroids, self.orientation_clusters)
-        self.poses = np.concatenate([table.position, targets], axis=1).astype(np.float32)
+        self.position_clusters = None if targets is None else targets.position_cluster
+        self.orientation_clusters = None if targets is None else targets.orientation_cluster
+        orientation = canonical_quaternion(table.orientation) if targets is None else targets.orientation
+        self.poses = np.concatenate([table.position, orientation], axis=1).astype(np.float32)
         self.transform = PoseTransform(train, resize, crop, color_jitter)
 
     def __len__(self) -> int:
@@ -299,8 +295,10 @@ class PoseDataset(Dataset):
         path = self.data_root / self.labels.img_path[row]
         image = read_rgb(path)
         if image is None:
-            raise C2FError(f"{self.labels.where(row)}: cannot read image {path} "
-                           f"(missing, unreadable or not an image OpenCV can decode)")
+            raise C2FError(
+                f"{self.labels.where(row)}: cannot read image {path} "
+                f"(missing, unreadable or not an image OpenCV can decode)"
+            )
         return image
 
     def __getitem__(self, row: int) -> dict:
@@ -315,59 +313,3 @@ class PoseDataset(Dataset):
             item["orientation_cluster"] = torch.tensor(self.orientation_clusters[row], dtype=torch.int64)
         item["index"] = torch.tensor(row, dtype=torch.int64)
         return item
-
-
-# ----------------------------------------------------------------------------- scene equalisation
-
-def equalized_indices(scene_ids, generator: torch.Generator | None = None) -> np.ndarray:
-    """One epoch of row indices in which every scene present appears equally often.
-
-    With ``M`` the row count of the largest scene, each scene contributes ``M`` indices: all of
-    its own rows once, plus ``M − n`` more drawn from its rows at random — whole random passes
-    over the scene first, so no row repeats more than any other by more than one. The result
-    (``M × number of scenes`` indices, int64) is shuffled.
-
-    The authors' ``equalize_scenes`` has the same epoch length, ``M × scenes``, but fills the
-    extra indices one at a time: it picks a scene with probability proportional to its
-    shortfall ``M − n`` and then any of its rows, so scenes are equal only on average. Here the
-    counts are exact, which makes epochs comparable and the behaviour testable.
-    """
-    scene_ids = np.asarray(scene_ids, dtype=np.int64)
-    if scene_ids.ndim != 1 or len(scene_ids) == 0:
-        raise ValueError("equalized_indices needs a non-empty 1-D array of scene ids")
-    scenes = np.unique(scene_ids)
-    rows_of = [np.nonzero(scene_ids == scene)[0] for scene in scenes]
-    largest = max(len(rows) for rows in rows_of)
-    chosen = []
-    for rows in rows_of:
-        passes = -(-largest // len(rows))  # ceil
-        order = [rows[torch.randperm(len(rows), generator=generator).numpy()] for _ in range(passes - 1)]
-        chosen.append(np.concatenate([rows] + order)[:largest])
-    epoch = np.concatenate(chosen)
-    return epoch[torch.randperm(len(epoch), generator=generator).numpy()]
-
-
-class EqualizedSceneSampler(Sampler):
-    """A sampler that draws a fresh :func:`equalized_indices` epoch every time it is iterated.
-
-    Pass it to ``DataLoader(dataset, sampler=EqualizedSceneSampler(dataset.scene_ids))`` in
-    place of ``shuffle=True``. Without a ``generator`` each epoch seeds a private generator
-    from torch's global one, so ``torch.manual_seed`` fixes the sequence of epochs.
-    """
-
-    def __init__(self, scene_ids, generator: torch.Generator | None = None):
-        self.scene_ids = np.asarray(scene_ids, dtype=np.int64)
-        if self.scene_ids.ndim != 1 or len(self.scene_ids) == 0:
-            raise ValueError("EqualizedSceneSampler needs a non-empty 1-D array of scene ids")
-        self.generator = generator
-        self.epoch_length = len(np.unique(self.scene_ids)) * int(np.bincount(self.scene_ids).max())
-
-    def __len__(self) -> int:
-        return self.epoch_length
-
-    def __iter__(self):
-        generator = self.generator
-        if generator is None:
-            generator = torch.Generator()
-            generator.manual_seed(int(torch.empty((), dtype=torch.int64).random_().item()))
-        return iter(equalized_indices(self.scene_ids, generator).tolist())

@@ -98,8 +98,16 @@ class Labels:
             self.quaternion_norm = np.ones(len(self.scene))
         self.quaternion_norm = np.asarray(self.quaternion_norm, dtype=np.float64).reshape(-1)
         self.dropped_outliers = list(self.dropped_outliers)
-        lengths = {len(self.scene), len(self.split), len(self.seq), len(self.img_path),
-                   len(self.position), len(self.orientation), len(self.line_numbers), len(self.quaternion_norm)}
+        lengths = {
+            len(self.scene),
+            len(self.split),
+            len(self.seq),
+            len(self.img_path),
+            len(self.position),
+            len(self.orientation),
+            len(self.line_numbers),
+            len(self.quaternion_norm),
+        }
         if len(lengths) != 1:
             raise ValueError(f"label columns differ in length: {sorted(lengths)}")
 
@@ -131,18 +139,27 @@ class Labels:
             ids[row] = index[scene]
         return ids
 
-    def subset(self, rows) -> "Labels":
+    def subset(self, rows) -> Labels:
         """The rows selected by a boolean mask or an index array, in that order. The rows dropped
         on reading stay recorded: they are still missing from the subset."""
         rows = np.asarray(rows)
         if rows.dtype == bool:
             rows = np.nonzero(rows)[0]
         pick = lambda column: [column[i] for i in rows]  # noqa: E731
-        return Labels(pick(self.scene), pick(self.split), pick(self.seq), pick(self.img_path),
-                      self.position[rows], self.orientation[rows], self.source, self.line_numbers[rows],
-                      self.quaternion_norm[rows], self.dropped_outliers)
+        return Labels(
+            pick(self.scene),
+            pick(self.split),
+            pick(self.seq),
+            pick(self.img_path),
+            self.position[rows],
+            self.orientation[rows],
+            self.source,
+            self.line_numbers[rows],
+            self.quaternion_norm[rows],
+            self.dropped_outliers,
+        )
 
-    def select(self, split: str | None = None, scenes=None) -> "Labels":
+    def select(self, split: str | None = None, scenes=None) -> Labels:
         """Rows of one split and/or some scenes. A requested scene without rows is an error."""
         mask = np.ones(len(self), dtype=bool)
         if split is not None:
@@ -161,10 +178,12 @@ class Labels:
         return self.subset(mask)
 
     @staticmethod
-    def concatenate(tables: list["Labels"], source: str = "<labels>") -> "Labels":
+    def concatenate(tables: list[Labels], source: str = "<labels>") -> Labels:
         return Labels(
-            [s for t in tables for s in t.scene], [s for t in tables for s in t.split],
-            [s for t in tables for s in t.seq], [s for t in tables for s in t.img_path],
+            [s for t in tables for s in t.scene],
+            [s for t in tables for s in t.split],
+            [s for t in tables for s in t.seq],
+            [s for t in tables for s in t.img_path],
             np.concatenate([t.position for t in tables]) if tables else np.zeros((0, 3)),
             np.concatenate([t.orientation for t in tables]) if tables else np.zeros((0, 4)),
             source,
@@ -187,10 +206,13 @@ def find_pose_outliers(labels: Labels) -> list[PoseOutlier]:
             continue
         distance = np.linalg.norm(labels.position[rows] - np.median(labels.position[rows], axis=0), axis=1)
         threshold = max(OUTLIER_FACTOR * float(np.percentile(distance, OUTLIER_PERCENTILE)), OUTLIER_MIN_DISTANCE)
-        for row, d in zip(rows, distance):
+        for row, d in zip(rows, distance, strict=True):
             if d > threshold:
-                outliers.append(PoseOutlier(int(row), int(labels.line_numbers[row]), name,
-                                            labels.img_path[row], float(d), threshold))
+                outliers.append(
+                    PoseOutlier(
+                        int(row), int(labels.line_numbers[row]), name, labels.img_path[row], float(d), threshold
+                    )
+                )
     return sorted(outliers, key=lambda outlier: outlier.row)
 
 
@@ -204,10 +226,15 @@ def describe_outliers(source: str, outliers: list[PoseOutlier], shown: int = 3) 
     fix = "drop such rows (--drop-outliers)"
     if len(outliers) == 1:
         o = outliers[0]
-        return (f"{source}, line {o.line}: pose of {o.img_path} is {_metres(o.distance)} m from the median "
-                f"position of scene '{o.scene}' (threshold {o.threshold_reason()}); fix the row or {fix}")
-    listed = "; ".join(f"line {o.line}: {o.img_path} {_metres(o.distance)} m from the median of scene "
-                       f"'{o.scene}' (threshold {o.threshold_reason()})" for o in outliers[:shown])
+        return (
+            f"{source}, line {o.line}: pose of {o.img_path} is {_metres(o.distance)} m from the median "
+            f"position of scene '{o.scene}' (threshold {o.threshold_reason()}); fix the row or {fix}"
+        )
+    listed = "; ".join(
+        f"line {o.line}: {o.img_path} {_metres(o.distance)} m from the median of scene "
+        f"'{o.scene}' (threshold {o.threshold_reason()})"
+        for o in outliers[:shown]
+    )
     more = f"; and {len(outliers) - shown} more" if len(outliers) > shown else ""
     return f"{source}: {len(outliers)} poses far outside their scene: {listed}{more}; fix the rows or {fix}"
 
@@ -219,8 +246,10 @@ def describe_dropped(labels: Labels, shown: int = 5) -> str:
         return ""
     listed = ", ".join(f"line {o.line} ({o.scene}, {o.img_path}, {_metres(o.distance)} m)" for o in dropped[:shown])
     more = f" and {len(dropped) - shown} more" if len(dropped) > shown else ""
-    return (f"{labels.source}: dropped {len(dropped)} row(s) far outside their scene "
-            f"(distance to the scene's median position): {listed}{more}")
+    return (
+        f"{labels.source}: dropped {len(dropped)} row(s) far outside their scene "
+        f"(distance to the scene's median position): {listed}{more}"
+    )
 
 
 def read_labels(path, split: str | None = None, scenes=None, outliers: str = "error") -> Labels:
@@ -237,6 +266,33 @@ def read_labels(path, split: str | None = None, scenes=None, outliers: str = "er
     if outliers not in OUTLIER_POLICIES:
         raise ValueError(f"outliers={outliers!r}: expected one of {', '.join(OUTLIER_POLICIES)}")
     path = Path(path)
+    column_index, rows = _csv_rows(path)
+    text, numbers, line_numbers = [], [], []
+    for line, row in rows:
+        cell = {name: row[i].strip() for name, i in column_index.items()}
+        numbers.append(_checked_row(cell, f"{path}, line {line}"))
+        text.append(cell)
+        line_numbers.append(line)
+    if not text:
+        raise C2FError(f"{path}: no rows after the header")
+    numbers = np.array(numbers, dtype=np.float64).reshape(-1, 7)
+    norm = np.linalg.norm(numbers[:, 3:], axis=1)
+    labels = Labels(
+        *([cell[name] for cell in text] for name in ("scene", "split", "seq", "img_path")),
+        numbers[:, :3],
+        numbers[:, 3:] / norm[:, None],
+        str(path),
+        np.array(line_numbers, dtype=np.int64),
+        norm,
+    )
+    labels = _apply_outlier_policy(labels, outliers)
+    if split is not None or scenes is not None:
+        labels = labels.select(split=split, scenes=scenes)
+    return labels
+
+
+def _csv_rows(path: Path) -> tuple[dict, list]:
+    """``({column: index}, [(line, fields), ...])`` of a labels file, blank lines left out."""
     if not path.is_file():
         raise C2FError(f"{path}: labels file not found")
     try:
@@ -249,67 +305,55 @@ def read_labels(path, split: str | None = None, scenes=None, outliers: str = "er
     header = [name.strip() for name in rows[0]]
     missing = [name for name in COLUMNS if name not in header]
     if missing:
-        raise C2FError(f"{path}, line 1: missing column(s) {', '.join(missing)}; "
-                       f"the header must contain {','.join(COLUMNS)}")
-    column_index = {name: header.index(name) for name in COLUMNS}
-
-    scene, split_column, seq, img_path, numbers, line_numbers = [], [], [], [], [], []
+        raise C2FError(
+            f"{path}, line 1: missing column(s) {', '.join(missing)}; the header must contain {','.join(COLUMNS)}"
+        )
+    kept = []
     for line, row in enumerate(rows[1:], start=2):
         if not row or all(not cell.strip() for cell in row):
             continue  # blank lines carry no row (a trailing newline, say)
         if len(row) != len(header):
             raise C2FError(f"{path}, line {line}: {len(row)} fields, the header has {len(header)}")
-        cell = {name: row[i].strip() for name, i in column_index.items()}
-        for name in ("scene", "img_path"):
-            if not cell[name]:
-                raise C2FError(f"{path}, line {line}, field '{name}': empty")
-        if cell["split"] not in SPLITS:
-            raise C2FError(f"{path}, line {line}, field 'split': unknown split '{cell['split']}' "
-                           f"(expected one of {', '.join(SPLITS)})")
-        values = []
-        for name in POSITION_COLUMNS + ORIENTATION_COLUMNS:
-            try:
-                value = float(cell[name])
-            except ValueError:
-                raise C2FError(f"{path}, line {line}, field '{name}': '{cell[name]}' is not a number") from None
-            if not math.isfinite(value):
-                raise C2FError(f"{path}, line {line}, field '{name}': value {cell[name]} is not finite")
-            values.append(value)
-        if math.sqrt(sum(v * v for v in values[3:])) < 1e-8:
-            raise C2FError(f"{path}, line {line}, fields 'q1'..'q4': zero-norm quaternion")
-        scene.append(cell["scene"])
-        split_column.append(cell["split"])
-        seq.append(cell["seq"])
-        img_path.append(cell["img_path"])
-        numbers.append(values)
-        line_numbers.append(line)
+        kept.append((line, row))
+    return {name: header.index(name) for name in COLUMNS}, kept
 
-    numbers = np.array(numbers, dtype=np.float64).reshape(-1, 7)
-    norm = np.linalg.norm(numbers[:, 3:], axis=1)
-    labels = Labels(scene, split_column, seq, img_path, numbers[:, :3], numbers[:, 3:] / norm[:, None], str(path),
-                    np.array(line_numbers, dtype=np.int64), norm)
-    if len(labels) == 0:
-        raise C2FError(f"{path}: no rows after the header")
-    if outliers != "keep":
-        found = find_pose_outliers(labels)
-        if found and outliers == "error":
-            raise C2FError(describe_outliers(labels.source, found))
-        if found:
-            keep = np.ones(len(labels), dtype=bool)
-            keep[[o.row for o in found]] = False
-            labels = labels.subset(keep)
-            labels.dropped_outliers = found
-    if split is not None or scenes is not None:
-        labels = labels.select(split=split, scenes=scenes)
-    return labels
+
+def _checked_row(cell: dict, where: str) -> list[float]:
+    """The 7 numbers of one row, after checking its fields (``where`` is "file, line N")."""
+    for name in ("scene", "img_path"):
+        if not cell[name]:
+            raise C2FError(f"{where}, field '{name}': empty")
+    if cell["split"] not in SPLITS:
+        raise C2FError(f"{where}, field 'split': unknown split '{cell['split']}' (expected one of {', '.join(SPLITS)})")
+    values = [parse_finite(cell[name], f"{where}, field '{name}'") for name in POSITION_COLUMNS + ORIENTATION_COLUMNS]
+    if math.sqrt(sum(v * v for v in values[3:])) < 1e-8:
+        raise C2FError(f"{where}, fields 'q1'..'q4': zero-norm quaternion")
+    return values
+
+
+def _apply_outlier_policy(labels: Labels, outliers: str) -> Labels:
+    if outliers == "keep":
+        return labels
+    found = find_pose_outliers(labels)
+    if found and outliers == "error":
+        raise C2FError(describe_outliers(labels.source, found))
+    if not found:
+        return labels
+    keep = np.ones(len(labels), dtype=bool)
+    keep[[outlier.row for outlier in found]] = False
+    kept = labels.subset(keep)
+    kept.dropped_outliers = found
+    return kept
 
 
 def format_scene_summary(labels: Labels) -> str:
     """A table, one line per scene: rows per split, the size of the bounding box of the positions
     along each axis, the range of the quaternion norms as written in the file, rows with w < 0."""
-    lines = [f"{labels.source}: {len(labels)} rows, {len(labels.scene_names)} scene(s)",
-             f"{'scene':<16}{'train':>7}{'val':>7}{'test':>7}   {'bounding box x × y × z (m)':<34}"
-             f"{'raw |q| min..max':<18}{'w < 0':>6}"]
+    lines = [
+        f"{labels.source}: {len(labels)} rows, {len(labels.scene_names)} scene(s)",
+        f"{'scene':<16}{'train':>7}{'val':>7}{'test':>7}   {'bounding box x × y × z (m)':<34}"
+        f"{'raw |q| min..max':<18}{'w < 0':>6}",
+    ]
     scenes = np.array(labels.scene, dtype=object)
     splits = np.array(labels.split, dtype=object)
     for name in labels.scene_names:
@@ -317,8 +361,10 @@ def format_scene_summary(labels: Labels) -> str:
         counts = "".join(f"{int(np.sum(rows & (splits == split))):>7}" for split in SPLITS)
         extent = " × ".join(f"{v:.4g}" for v in np.ptp(labels.position[rows], axis=0))
         norm = labels.quaternion_norm[rows]
-        lines.append(f"{name:<16}{counts}   {extent:<34}{f'{norm.min():.3f}..{norm.max():.3f}':<18}"
-                     f"{int(np.sum(labels.orientation[rows, 0] < 0)):>6}")
+        lines.append(
+            f"{name:<16}{counts}   {extent:<34}{f'{norm.min():.3f}..{norm.max():.3f}':<18}"
+            f"{int(np.sum(labels.orientation[rows, 0] < 0)):>6}"
+        )
     return "\n".join(lines)
 
 
@@ -331,9 +377,11 @@ def write_labels(labels: Labels, path) -> Path:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(COLUMNS)
         for i in range(len(labels)):
-            writer.writerow([labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]]
-                            + [repr(float(v)) for v in labels.position[i]]
-                            + [repr(float(v)) for v in labels.orientation[i]])
+            writer.writerow(
+                [labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]]
+                + [repr(float(v)) for v in labels.position[i]]
+                + [repr(float(v)) for v in labels.orientation[i]]
+            )
     return path
 
 
@@ -390,4 +438,3 @@ def parse_finite(text: str, where: str) -> float:
     if not math.isfinite(value):
         raise C2FError(f"{where}: '{text}' is not finite")
     return value
-

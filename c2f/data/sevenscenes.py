@@ -71,12 +71,12 @@ def read_split_file(path: Path) -> dict[int, int]:
             continue
         match = _SPLIT_LINE.match(text)
         if match is None:
-            raise C2FError(f"{path}, line {line_number}: '{text}' is not a sequence name "
-                           f"(expected e.g. 'sequence1' for seq-01)")
+            raise C2FError(
+                f"{path}, line {line_number}: '{text}' is not a sequence name (expected e.g. 'sequence1' for seq-01)"
+            )
         number = int(match.group(1))
         if number in numbers:
-            raise C2FError(f"{path}, line {line_number}: sequence{number} is already listed "
-                           f"on line {numbers[number]}")
+            raise C2FError(f"{path}, line {line_number}: sequence{number} is already listed on line {numbers[number]}")
         numbers[number] = line_number
     return numbers
 
@@ -90,13 +90,19 @@ def read_pose_file(path: Path) -> np.ndarray:
         if not fields:
             continue
         if len(rows) == 4:
-            raise C2FError(f"{path}, line {line_number}: more than 4 lines of numbers "
-                           f"(a pose file holds one 4×4 matrix)")
+            raise C2FError(
+                f"{path}, line {line_number}: more than 4 lines of numbers (a pose file holds one 4×4 matrix)"
+            )
         if len(fields) != 4:
-            raise C2FError(f"{path}, line {line_number}: {len(fields)} values, expected 4 "
-                           f"(a pose file holds one 4×4 matrix)")
-        rows.append([parse_finite(field, f"{path}, line {line_number}, value {column}")
-                     for column, field in enumerate(fields, start=1)])
+            raise C2FError(
+                f"{path}, line {line_number}: {len(fields)} values, expected 4 (a pose file holds one 4×4 matrix)"
+            )
+        rows.append(
+            [
+                parse_finite(field, f"{path}, line {line_number}, value {column}")
+                for column, field in enumerate(fields, start=1)
+            ]
+        )
     if len(rows) != 4:
         raise C2FError(f"{path}: {len(rows)} lines of numbers, expected 4 (a 4×4 matrix)")
     return np.array(rows, dtype=np.float64)
@@ -118,16 +124,20 @@ def pose_matrix_to_row(matrix: np.ndarray, path: Path) -> tuple[np.ndarray, np.n
     """``(t, q)`` of a camera-to-world matrix: camera centre and unit quaternion with ``w >= 0``."""
     bottom = matrix[3]
     if np.max(np.abs(bottom - [0.0, 0.0, 0.0, 1.0])) > BOTTOM_ROW_TOLERANCE:
-        raise C2FError(f"{path}, line 4: bottom row {bottom.tolist()} is not 0 0 0 1, "
-                       f"so this is not a rigid camera pose")
+        raise C2FError(
+            f"{path}, line 4: bottom row {bottom.tolist()} is not 0 0 0 1, so this is not a rigid camera pose"
+        )
     block = matrix[:3, :3]
     if np.linalg.det(block) <= 0:
-        raise C2FError(f"{path}, lines 1-3: the 3×3 block has determinant {np.linalg.det(block):.4g}; "
-                       f"a rotation has +1")
+        raise C2FError(
+            f"{path}, lines 1-3: the 3×3 block has determinant {np.linalg.det(block):.4g}; a rotation has +1"
+        )
     rotation, distance = nearest_rotation(block)
     if distance > ROTATION_TOLERANCE:
-        raise C2FError(f"{path}, lines 1-3: the 3×3 block is {distance:.4g} (Frobenius) from the "
-                       f"nearest rotation, more than the {ROTATION_TOLERANCE} allowed for rounding")
+        raise C2FError(
+            f"{path}, lines 1-3: the 3×3 block is {distance:.4g} (Frobenius) from the "
+            f"nearest rotation, more than the {ROTATION_TOLERANCE} allowed for rounding"
+        )
     return matrix[:3, 3].copy(), matrix_to_quaternion(rotation)
 
 
@@ -139,9 +149,11 @@ def _scene_rows(root: Path, scene: str) -> list[tuple]:
     in_both = sorted(set(train) & set(test))
     if in_both:
         number = in_both[0]
-        raise C2FError(f"{scene_dir / TRAIN_SPLIT_FILE}, line {train[number]} and "
-                       f"{scene_dir / TEST_SPLIT_FILE}, line {test[number]}: sequence{number} is "
-                       f"in both the training and the test split")
+        raise C2FError(
+            f"{scene_dir / TRAIN_SPLIT_FILE}, line {train[number]} and "
+            f"{scene_dir / TEST_SPLIT_FILE}, line {test[number]}: sequence{number} is "
+            f"in both the training and the test split"
+        )
     listed = [(number, "train", scene_dir / TRAIN_SPLIT_FILE, line) for number, line in train.items()]
     listed += [(number, "test", scene_dir / TEST_SPLIT_FILE, line) for number, line in test.items()]
     rows = []
@@ -151,16 +163,16 @@ def _scene_rows(root: Path, scene: str) -> list[tuple]:
         if not seq_dir.is_dir():
             archive = scene_dir / f"{seq}.zip"
             hint = f" ({archive.name} is there: extract it)" if archive.is_file() else ""
-            raise C2FError(f"{split_file}, line {line}: sequence{number} is listed but the folder "
-                           f"{seq_dir} does not exist{hint}")
+            raise C2FError(
+                f"{split_file}, line {line}: sequence{number} is listed but the folder {seq_dir} does not exist{hint}"
+            )
         frames = []
         for pose_path in seq_dir.iterdir():
             match = _POSE_FILE.match(pose_path.name)
             if match:
                 frames.append((int(match.group(1)), pose_path))
         if not frames:
-            raise C2FError(f"{split_file}, line {line}: sequence folder {seq_dir} holds no "
-                           f"frame-XXXXXX.pose.txt files")
+            raise C2FError(f"{split_file}, line {line}: sequence folder {seq_dir} holds no frame-XXXXXX.pose.txt files")
         for _, pose_path in sorted(frames):
             image_name = pose_path.name[: -len(".pose.txt")] + ".color.png"
             if not (seq_dir / image_name).is_file():
@@ -183,9 +195,12 @@ def prepare_7scenes(root, scenes=None) -> Labels:
     names = scene_folders(root, TRAIN_SPLIT_FILE, scenes, "7-Scenes", "chess")
     rows = [row for name in names for row in _scene_rows(root, name)]
     return Labels(
-        scene=[r[0] for r in rows], split=[r[1] for r in rows], seq=[r[2] for r in rows],
+        scene=[r[0] for r in rows],
+        split=[r[1] for r in rows],
+        seq=[r[2] for r in rows],
         img_path=[r[3] for r in rows],
-        position=np.array([r[4] for r in rows]), orientation=np.array([r[5] for r in rows]),
+        position=np.array([r[4] for r in rows]),
+        orientation=np.array([r[5] for r in rows]),
         source=f"<7-Scenes labels prepared from {root}>",
     )
 

@@ -1,0 +1,63 @@
+"""The render cache: one render per (preset, seed), made once and reused.
+
+:func:`ensure_rendered` keeps renders in a cache folder (``$C2F_DATA_CACHE`` or
+``<repository>/data/cache``). A cached render is used while its manifest matches the preset's
+settings and :data:`~c2f.data.synthetic.settings.RENDERER_VERSION`; otherwise it is rendered again.
+"""
+
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+from c2f.data.synthetic.settings import MANIFEST_FILE, render_manifest, resolve_settings
+from c2f.data.synthetic.writer import render_dataset
+
+
+def default_cache_root() -> Path:
+    """``$C2F_DATA_CACHE`` if set, else ``<repository>/data/cache``."""
+    if os.environ.get("C2F_DATA_CACHE"):
+        return Path(os.environ["C2F_DATA_CACHE"])
+    return (
+        Path(__file__).resolve().parents[3] / "data" / "cache"
+    )  # __file__ is <repository>/c2f/data/synthetic/cache.py
+
+
+def ensure_rendered(preset="tiny", seed=0, cache_root=None, progress=False) -> Path:
+    """The folder of preset ``preset`` rendered with ``seed``, rendering it only if the cache
+    lacks it (or holds it from another renderer version or other settings).
+
+    The render goes into a temporary sibling folder that is renamed into place at the end, so an
+    interrupted render never leaves a half-written cache; its ``synthetic.json`` is the marker.
+    """
+    settings = resolve_settings(preset)
+    root = Path(cache_root) if cache_root is not None else default_cache_root()
+    target = root / f"synthetic-{preset}-seed{int(seed)}"
+    if _cache_is_valid(target, preset, seed, settings):
+        return target
+    root.mkdir(parents=True, exist_ok=True)
+    temporary = root / f".{target.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        render_dataset(temporary, preset=preset, seed=seed, progress=progress)
+        if target.exists():
+            if _cache_is_valid(target, preset, seed, settings):  # another process finished first
+                shutil.rmtree(temporary)
+                return target
+            shutil.rmtree(target)
+        os.replace(temporary, target)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        raise
+    return target
+
+
+def _cache_is_valid(folder: Path, preset, seed, settings) -> bool:
+    manifest = folder / MANIFEST_FILE
+    if not manifest.is_file():
+        return False
+    try:
+        data = json.loads(manifest.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return data == render_manifest(preset, seed, settings, data.get("scene_names"))

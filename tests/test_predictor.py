@@ -1,0 +1,165 @@
+"""Predictor: a checkpoint (of any version) is read once and serves evaluate, predict and export."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import model_with_batch_statistics
+
+import c2f.checkpoint
+from c2f.checkpoint import make_checkpoint
+from c2f.cli import main
+from c2f.config import TrainConfig
+from c2f.data.labels import read_labels
+from c2f.errors import C2FError
+from c2f.evaluate import evaluate_checkpoint, predict_images
+from c2f.export import export_onnx
+from c2f.inference import PreparedModel
+from c2f.predictor import Predictor
+
+SIZE = 48  # the mini data's images are 64×48
+
+
+@pytest.fixture
+def model_and_scenes(mini_data):
+    scene_names = read_labels(mini_data / "test.csv").scene_names
+    return model_with_batch_statistics("efficientnet-lite0", num_scenes=len(scene_names)), scene_names
+
+
+@pytest.fixture
+def reads(monkeypatch):
+    """The files c2f.checkpoint.load_file opens (every checkpoint read goes through it)."""
+    opened = []
+    load_file = c2f.checkpoint.load_file
+
+    def counting(path, *args, **kwargs):
+        opened.append(str(path))
+        return load_file(path, *args, **kwargs)
+
+    monkeypatch.setattr(c2f.checkpoint, "load_file", counting)
+    return opened
+
+
+def old_files(model, scene_names, train_settings):
+    """Checkpoints as c2f wrote them before format 2: model-only, and format-1 training."""
+    config = {**model.config.to_dict(), "pretrained_backbone": False}
+    centroids = {
+        "position_centroids": model.position_centroids.clone(),
+        "orientation_centroids": model.orientation_centroids.clone(),
+    }
+    model_only = {
+        "model": model.state_dict(),
+        "config": config,
+        "model_config": dict(config),
+        "scene_names": scene_names,
+        **centroids,
+    }
+    training = {
+        "format": 1,
+        "model": model.state_dict(),
+        "config": train_settings,
+        "model_config": config,
+        "scene_names": scene_names,
+        "optimizer": {},
+        "scheduler": {},
+        "loss": {},
+        "epoch": 2,
+        "step": 10,
+        "rng": {},
+        **centroids,
+    }
+    return model_only, training
+
+
+def test_old_checkpoints_load_through_the_predictor_with_their_sizes(model_and_scenes, tmp_path):
+    model, scene_names = model_and_scenes
+    train_settings = TrainConfig(resize=SIZE, crop=SIZE, scenes=scene_names[:1]).to_dict()
+    model_only, training = old_files(model, scene_names, train_settings)
+    torch.save(model_only, tmp_path / "model_only.pt")
+    torch.save(training, tmp_path / "training.pt")
+    images = torch.randn(2, 3, SIZE, SIZE, generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        expected = model(images)["pose"]
+    for source in (tmp_path / "model_only.pt", tmp_path / "training.pt", training):
+        predictor = Predictor.from_checkpoint(source)
+        assert predictor.scene_names == scene_names
+        assert predictor.model.config == model.config and not predictor.model.training
+        assert "config" not in predictor.checkpoint
+        pose = predictor.predict(images)["pose"]
+        torch.testing.assert_close(pose[:, :3], expected[:, :3], rtol=0, atol=0)
+        torch.testing.assert_close(pose[:, 3:].norm(dim=1), torch.ones(2))
+    converted = Predictor.from_checkpoint(tmp_path / "model_only.pt")
+    assert (converted.transform.resize, converted.transform.crop, converted.scenes) == (256, 224, [])
+    trained = Predictor.from_checkpoint(tmp_path / "training.pt")
+    assert (trained.transform.resize, trained.transform.crop, trained.scenes) == (SIZE, SIZE, scene_names[:1])
+    assert trained.checkpoint["resume"]["step"] == 10
+
+
+def test_a_prepared_predictor_gives_the_same_poses(model_and_scenes):
+    model, scene_names = model_and_scenes
+    checkpoint = make_checkpoint(model, scene_names)
+    plain = Predictor.from_checkpoint(checkpoint, device="cpu")
+    fast = Predictor.from_checkpoint(checkpoint, dtype=torch.float32)
+    assert isinstance(fast.model, PreparedModel) and not isinstance(plain.model, PreparedModel)
+    assert plain.device == torch.device("cpu")
+    images = torch.randn(3, 3, SIZE, SIZE, generator=torch.Generator().manual_seed(1))
+    expected, got = plain.predict(images), fast.predict(images)
+    torch.testing.assert_close(got["pose"], expected["pose"], atol=1e-5, rtol=1e-5)
+    assert torch.equal(got["scene"], expected["scene"])
+
+
+def test_every_command_reads_the_checkpoint_once(model_and_scenes, mini_data, tmp_path, reads, capsys):
+    model, scene_names = model_and_scenes
+    path = tmp_path / "model.pt"
+    torch.save(make_checkpoint(model, scene_names, train_config=TrainConfig(resize=SIZE, crop=SIZE).to_dict()), path)
+    report = evaluate_checkpoint(path, mini_data, mini_data / "test.csv", progress=False)
+    assert reads == [str(path)] and report["average"]["images"] > 0
+    reads.clear()
+    image = mini_data / read_labels(mini_data / "test.csv").img_path[0]
+    (predicted,) = predict_images(path, [image])
+    assert reads == [str(path)] and predicted["scene"] in scene_names
+    for command in (
+        [
+            "evaluate",
+            "--checkpoint",
+            str(path),
+            "--data",
+            str(mini_data),
+            "--labels",
+            str(mini_data / "test.csv"),
+            "--no-progress",
+            "--fast",
+        ],
+        ["predict", "--checkpoint", str(path), str(image)],
+    ):
+        reads.clear()
+        assert main(command) == 0
+        assert reads == [str(path)], command
+    capsys.readouterr()
+    pytest.importorskip("onnx")
+    reads.clear()
+    export_onnx(path, tmp_path / "model.onnx")
+    assert reads == [str(path)]
+    pytest.importorskip("onnxruntime")
+    reads.clear()
+    assert main(["export", "--checkpoint", str(path), "--onnx", str(tmp_path / "cli.onnx")]) == 0
+    assert reads == [str(path)]
+    assert "max pose difference" in capsys.readouterr().out
+
+
+def test_the_training_scenes_setting_leaves_other_rows_out(model_and_scenes, mini_data, tmp_path):
+    model, scene_names = model_and_scenes
+    _, training = old_files(model, scene_names, TrainConfig(resize=SIZE, crop=SIZE, scenes=scene_names[:1]).to_dict())
+    torch.save(training, tmp_path / "training.pt")
+    report = evaluate_checkpoint(tmp_path / "training.pt", mini_data, mini_data / "test.csv", progress=False)
+    labels = read_labels(mini_data / "test.csv")
+    assert set(report["scenes"]) == {scene_names[0]}
+    assert report["left_out"] == {name: labels.scene.count(name) for name in scene_names[1:]}
+    assert np.isfinite(report["average"]["median_position_m"])
+
+
+def test_unreadable_images_are_user_errors(model_and_scenes, tmp_path):
+    model, scene_names = model_and_scenes
+    predictor = Predictor.from_checkpoint(make_checkpoint(model, scene_names))
+    (tmp_path / "not_an_image.png").write_bytes(b"nothing")
+    with pytest.raises(C2FError, match="not_an_image.png: missing or not a readable image"):
+        predictor.predict_files([tmp_path / "not_an_image.png"])
