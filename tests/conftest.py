@@ -1,6 +1,9 @@
 """Shared test fixtures and helpers: where the reference material lives, small data and models."""
 
+import contextlib
+import io
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -97,3 +100,48 @@ def model_with_batch_statistics(backbone="efficientnet-b0", **config) -> C2FMSTr
         norm.momentum = 0.1  # PyTorch's default again
     model.set_centroids(torch.randn(scenes, kx, 3), torch.randn(scenes, kq, 4))
     return model.eval()
+
+
+def old_checkpoint_files(model, scene_names, train_settings: dict) -> tuple[dict, dict]:
+    """Checkpoints as c2f wrote them before format 2: model-only, and format-1 training."""
+    config = {**model.config.to_dict(), "pretrained_backbone": False}
+    centroids = {
+        "position_centroids": model.position_centroids.clone(),
+        "orientation_centroids": model.orientation_centroids.clone(),
+    }
+    model_only = {
+        "model": model.state_dict(),
+        "config": config,
+        "model_config": dict(config),
+        "scene_names": scene_names,
+        **centroids,
+    }
+    training = {
+        "format": 1,
+        "model": model.state_dict(),
+        "config": train_settings,
+        "model_config": config,
+        "scene_names": scene_names,
+        "optimizer": {},
+        "scheduler": {},
+        "loss": {},
+        "epoch": 2,
+        "step": 10,
+        "rng": {},
+        **centroids,
+    }
+    return model_only, training
+
+
+def run_cli(*args) -> SimpleNamespace:
+    """``python -m c2f ARGS`` in this process (no interpreter start-up): ``returncode``,
+    ``stdout``, ``stderr`` as from ``subprocess.run``."""
+    from c2f.cli import main  # the CLI imports every command's module: only when a test asks
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(arg) for arg in args])
+        except SystemExit as exit_:  # argparse's --help and usage errors
+            code = exit_.code
+    return SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())

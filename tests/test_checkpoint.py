@@ -2,35 +2,15 @@
 
 import pytest
 import torch
+from conftest import model_with_batch_statistics, old_checkpoint_files
 
 from c2f.checkpoint import FORMAT, make_checkpoint, read_checkpoint, save_atomic
-from c2f.config import ModelConfig
 from c2f.errors import C2FError
-from c2f.model import C2FMSTransformer, model_from_checkpoint
-
-
-def small_model():
-    torch.manual_seed(0)
-    config = ModelConfig(
-        num_scenes=2,
-        position_clusters=2,
-        orientation_clusters=1,
-        d_model=32,
-        feedforward=32,
-        head_hidden=32,
-        backbone="efficientnet-lite0",
-        position_encoder_layers=1,
-        position_decoder_layers=1,
-        orientation_encoder_layers=1,
-        orientation_decoder_layers=1,
-    )
-    model = C2FMSTransformer(config)
-    model.set_centroids(torch.randn(2, 2, 3), torch.nn.functional.normalize(torch.randn(2, 1, 4), dim=2))
-    return model.eval()
+from c2f.model import model_from_checkpoint
 
 
 def test_a_checkpoint_holds_the_model_its_settings_and_scene_names(tmp_path):
-    model = small_model()
+    model = model_with_batch_statistics("efficientnet-lite0", num_scenes=2, orientation_clusters=1)
     path = save_atomic(
         make_checkpoint(model, ["a", "b"], train_config={"crop": 64}, resume={"step": 3}), tmp_path / "run" / "last.pt"
     )
@@ -45,40 +25,9 @@ def test_a_checkpoint_holds_the_model_its_settings_and_scene_names(tmp_path):
         make_checkpoint(model, ["a", "b", "c"])
 
 
-def old_files(model):
-    """Checkpoints as c2f wrote them before format 2."""
-    config = {**model.config.to_dict(), "pretrained_backbone": False}
-    centroids = {
-        "position_centroids": model.position_centroids.clone(),
-        "orientation_centroids": model.orientation_centroids.clone(),
-    }
-    model_only = {
-        "model": model.state_dict(),
-        "config": config,
-        "model_config": dict(config),
-        "scene_names": ["a", "b"],
-        **centroids,
-    }
-    training = {
-        "format": 1,
-        "model": model.state_dict(),
-        "config": {"crop": 64, "epochs": 2},
-        "model_config": config,
-        "scene_names": ["a", "b"],
-        "optimizer": {},
-        "scheduler": {},
-        "loss": {},
-        "epoch": 2,
-        "step": 10,
-        "rng": {},
-        **centroids,
-    }
-    return model_only, training
-
-
 def test_checkpoints_of_earlier_versions_are_upgraded_when_read(tmp_path):
-    model = small_model()
-    model_only, training = old_files(model)
+    model = model_with_batch_statistics("efficientnet-lite0", num_scenes=2, orientation_clusters=1)
+    model_only, training = old_checkpoint_files(model, ["a", "b"], {"crop": 64, "epochs": 2})
     torch.save(model_only, tmp_path / "model_only.pt")
     torch.save(training, tmp_path / "training.pt")
     upgraded = read_checkpoint(tmp_path / "model_only.pt")

@@ -5,7 +5,7 @@ import csv
 
 import numpy as np
 import pytest
-from test_cli import run
+from conftest import run_cli as run
 
 CORRUPT_FILE = "cambridge_GreatCourt_train.csv"
 SCENES = {

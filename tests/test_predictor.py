@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import model_with_batch_statistics
+from conftest import model_with_batch_statistics, old_checkpoint_files
 
 import c2f.checkpoint
 from c2f.checkpoint import make_checkpoint
@@ -39,41 +39,10 @@ def reads(monkeypatch):
     return opened
 
 
-def old_files(model, scene_names, train_settings):
-    """Checkpoints as c2f wrote them before format 2: model-only, and format-1 training."""
-    config = {**model.config.to_dict(), "pretrained_backbone": False}
-    centroids = {
-        "position_centroids": model.position_centroids.clone(),
-        "orientation_centroids": model.orientation_centroids.clone(),
-    }
-    model_only = {
-        "model": model.state_dict(),
-        "config": config,
-        "model_config": dict(config),
-        "scene_names": scene_names,
-        **centroids,
-    }
-    training = {
-        "format": 1,
-        "model": model.state_dict(),
-        "config": train_settings,
-        "model_config": config,
-        "scene_names": scene_names,
-        "optimizer": {},
-        "scheduler": {},
-        "loss": {},
-        "epoch": 2,
-        "step": 10,
-        "rng": {},
-        **centroids,
-    }
-    return model_only, training
-
-
 def test_old_checkpoints_load_through_the_predictor_with_their_sizes(model_and_scenes, tmp_path):
     model, scene_names = model_and_scenes
     train_settings = TrainConfig(resize=SIZE, crop=SIZE, scenes=scene_names[:1]).to_dict()
-    model_only, training = old_files(model, scene_names, train_settings)
+    model_only, training = old_checkpoint_files(model, scene_names, train_settings)
     torch.save(model_only, tmp_path / "model_only.pt")
     torch.save(training, tmp_path / "training.pt")
     images = torch.randn(2, 3, SIZE, SIZE, generator=torch.Generator().manual_seed(0))
@@ -148,7 +117,9 @@ def test_every_command_reads_the_checkpoint_once(model_and_scenes, mini_data, tm
 
 def test_the_training_scenes_setting_leaves_other_rows_out(model_and_scenes, mini_data, tmp_path):
     model, scene_names = model_and_scenes
-    _, training = old_files(model, scene_names, TrainConfig(resize=SIZE, crop=SIZE, scenes=scene_names[:1]).to_dict())
+    _, training = old_checkpoint_files(
+        model, scene_names, TrainConfig(resize=SIZE, crop=SIZE, scenes=scene_names[:1]).to_dict()
+    )
     torch.save(training, tmp_path / "training.pt")
     report = evaluate_checkpoint(tmp_path / "training.pt", mini_data, mini_data / "test.csv", progress=False)
     labels = read_labels(mini_data / "test.csv")
