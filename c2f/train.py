@@ -23,6 +23,7 @@ theirs, the learnable s_x / s_q train with the model, frozen parts run in eval m
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -97,9 +98,9 @@ class Run:
     def is_main(self) -> bool:
         return self.rank == 0
 
-    @property
+    @functools.cached_property
     def steps_per_epoch(self) -> int:
-        return self.sampler.steps_per_epoch()
+        return self.sampler.steps_per_epoch()  # draws a whole epoch's order: once per run
 
     @property
     def total_steps(self) -> int:
