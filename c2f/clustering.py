@@ -1,4 +1,4 @@
-"""Per-scene centroids: the "coarse" half of coarse-to-fine (paper, Sec. 3.2).
+"""Per-scene centroids: the "coarse" half of coarse-to-fine (paper, Sec. III-C).
 
 For every scene, k-means splits the training positions into ``Kx`` clusters and the training
 orientations into ``Kq`` clusters. The model classifies which cluster a query falls in and
