@@ -309,7 +309,7 @@ def _add_evaluate(commands) -> None:
     evaluate.add_argument("--labels", required=True, type=Path, help="labels CSV to evaluate (all rows unless --split)")
     evaluate.add_argument("--split", choices=["train", "val", "test"], help="only rows of this split")
     evaluate.add_argument("--out", type=Path, help="REPORT.json to write (per-image predictions go beside it)")
-    evaluate.add_argument("--batch-size", type=int, default=32, help="images per forward pass (default 32)")
+    evaluate.add_argument("--batch-size", type=_positive_int, default=32, help="images per forward pass (default 32)")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
     evaluate.add_argument(
         "--protocol",
@@ -468,6 +468,17 @@ def build_parser() -> argparse.ArgumentParser:
     for add in SUBCOMMANDS:
         add(commands)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (argparse turns the error into a one-line usage error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:

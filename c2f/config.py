@@ -138,6 +138,35 @@ class TrainConfig:
     validate_every: int = 0  # epochs between validations on --val labels (0: never)
     progress: bool = True
 
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        """Raise a C2FError naming the setting when a value cannot drive a run."""
+        source = "training config"
+        at_least = {
+            "batch_size": 1,
+            "epochs": 1,
+            "lr_step": 1,
+            "log_every": 1,
+            "resize": 1,
+            "crop": 1,
+            "max_steps": 0,
+            "num_workers": 0,
+            "checkpoint_every": 0,
+            "validate_every": 0,
+        }
+        for name, low in at_least.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise at(source, f"must be an integer >= {low}, got {value!r}", field=name)
+        for name in ("lr", "weight_decay", "adam_eps", "lr_gamma"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+                raise at(source, f"must be a number >= 0, got {value!r}", field=name)
+        if self.crop > self.resize:
+            raise at(source, f"crop {self.crop} is larger than resize {self.resize}", field="crop")
+
     def to_dict(self) -> dict:
         return asdict(self)
 

@@ -51,3 +51,19 @@ def test_overrides_reach_typed_settings_and_unknown_names_are_errors():
         apply_overrides(config, ["heads=5"])  # 48 is not divisible by 5
     with pytest.raises(C2FError, match="unknown setting"):
         TrainConfig.from_dict({"epoch": 3})
+
+
+@pytest.mark.parametrize(
+    "assignment, field",
+    [
+        ("batch_size=0", "batch_size"),
+        ("epochs=-1", "epochs"),
+        ("lr=-1e-4", "lr"),
+        ("crop=300", "crop"),
+        ("lr_step=0", "lr_step"),
+        ("batch_size=2.5", "batch_size"),
+    ],
+)
+def test_settings_that_cannot_drive_a_run_are_clear_errors(assignment, field):
+    with pytest.raises(C2FError, match=f"field '{field}'"):
+        apply_overrides(load_preset("7scenes"), [assignment])
