@@ -20,7 +20,6 @@ stored in the study) beside any number you quote.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import statistics
@@ -34,6 +33,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from c2f.config import ModelConfig, TrainConfig, load_preset
 from c2f.evaluate import pose_errors
+from c2f.files import write_json
 from c2f.inference import prepare_for_inference
 from c2f.loss import C2FLoss
 from c2f.model import C2FMSTransformer
@@ -293,16 +293,8 @@ def run_latency(out=None, quick: bool = False, threads=None, log=print) -> dict:
     study = latency_study(log=log, threads=threads, **settings)
     study["quick"] = bool(quick)
     if out is not None:
-        write_json(study, out)
+        write_json(out, study, indent=2)
     return study
-
-
-def write_json(study: dict, path) -> Path:
-    """Write a study dict as indented JSON (creating folders); returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(study, indent=2) + "\n")
-    return path
 
 
 def format_latency(study: dict) -> str:
@@ -459,7 +451,7 @@ def run_train(out=None, quick: bool = False, log=print) -> dict:
     study = train_study(log=log, **settings)
     study["quick"] = bool(quick)
     if out is not None:
-        write_json(study, out)
+        write_json(out, study, indent=2)
     return study
 
 

@@ -20,7 +20,6 @@ paper's "average" row), not a median over all images pooled.
 from __future__ import annotations
 
 import csv
-import json
 import time
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from c2f.clustering import Centroids, cluster_targets
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError
+from c2f.files import write_json
 from c2f.geometry import orientation_error_deg, position_error
 from c2f.predictor import Predictor, unit_quaternion_pose
 
@@ -260,9 +260,7 @@ def evaluate_checkpoint(
         }
     )
     if out_path is not None:
-        out_path = Path(out_path)
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        out_path.write_text(json.dumps(report, indent=1) + "\n")
+        out_path = write_json(out_path, report)
         write_predictions(predictions, table, scene_names, out_path.with_suffix(".predictions.csv"))
     return report
 
