@@ -114,7 +114,7 @@ def pose_difference(model, images, dtype=torch.bfloat16) -> dict:
     return result
 
 
-def _machine(rates) -> dict:
+def machine_info(rates) -> dict:
     return {
         "processor": platform.processor() or platform.machine(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
@@ -222,7 +222,7 @@ def latency_study(
             if log:
                 log(_latency_line(rows[-1]))
     return {
-        "machine": _machine(rates),
+        "machine": machine_info(rates),
         "image_size": image_size,
         "batch_size": 1,
         "repeats": repeats,
@@ -440,7 +440,7 @@ def train_study(
             rows.append(row)
             if log:
                 log(format_train_row(row))
-    return {"machine": _machine({}), "rows": rows}
+    return {"machine": machine_info({}), "rows": rows}
 
 
 def run_train(out=None, quick: bool = False, log=print) -> dict:

@@ -229,6 +229,7 @@ def _add_convert_official(commands) -> None:
     convert.add_argument("--labels", type=Path, help="training labels to fit centroids on (never test labels)")
     convert.add_argument("--kx", type=int, default=None, help="position clusters (default: the checkpoint's)")
     convert.add_argument("--kq", type=int, default=None, help="orientation clusters (default: the checkpoint's)")
+    _add_outlier_option(convert)
     convert.set_defaults(run=_convert_official)
 
 
@@ -244,7 +245,9 @@ def _convert_official(args) -> None:
                 f"{args.checkpoint}: the checkpoint has Kx={config.position_clusters}, "
                 f"Kq={config.orientation_clusters}; --kx {kx} --kq {kq} do not fit it"
             )
-        labels = read_labels(args.labels)
+        labels = read_labels(args.labels, outliers="drop" if args.drop_outliers else "error")
+        if labels.dropped_outliers:
+            print(describe_dropped(labels))
         if set(labels.split) - {"train"}:
             print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
         centroids = fit_centroids(labels, kx, kq)

@@ -14,6 +14,7 @@ set, and ``heads`` is a real setting (their ``nheads`` is never read, so their m
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -166,6 +167,20 @@ class TrainConfig:
                 raise at(source, f"must be a number >= 0, got {value!r}", field=name)
         if self.crop > self.resize:
             raise at(source, f"crop {self.crop} is larger than resize {self.resize}", field="crop")
+        for name in ("scenes", "freeze"):
+            value = getattr(self, name)
+            if not isinstance(value, list) or not all(isinstance(item, str) for item in value):
+                raise at(source, f'must be a list of names, e.g. ["a", "b"], got {value!r}', field=name)
+        for name, count, high in (("adam_betas", 2, 1.0), ("color_jitter", 4, math.inf)):
+            value = getattr(self, name)
+            numbers = isinstance(value, list) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+            )
+            if not numbers or len(value) != count or not all(0 <= v < high for v in value):
+                raise at(source, f"must be a list of {count} numbers in [0, {high:g}), got {value!r}", field=name)
+        for name in ("init_from", "description", "synthetic", "reproduces"):
+            if not isinstance(getattr(self, name), str):
+                raise at(source, f"must be a string, got {getattr(self, name)!r}", field=name)
 
     def to_dict(self) -> dict:
         return asdict(self)

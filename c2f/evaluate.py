@@ -230,11 +230,18 @@ def evaluate_checkpoint(
     predictor = Predictor.from_checkpoint(checkpoint_path, dtype)
     scene_names = predictor.scene_names
     table = labels if isinstance(labels, Labels) else read_labels(labels)
+    if split is not None:
+        table = table.select(split=split)
     left_out = {}
     if predictor.scenes:
         trained = set(predictor.scenes)
         left_out = {name: table.scene.count(name) for name in table.scene_names if name not in trained}
         table = table.subset([scene in trained for scene in table.scene])
+        if len(table) == 0:
+            raise C2FError(
+                f"{table.source}: every row is of a scene the model was not trained on "
+                f"({', '.join(left_out)}; the model's scenes: {', '.join(sorted(trained))})"
+            )
     report = evaluate_model(
         predictor.model,
         data_root,
@@ -244,7 +251,6 @@ def evaluate_checkpoint(
         crop=predictor.transform.crop,
         batch_size=batch_size,
         progress=progress,
-        split=split,
         protocol=protocol,
     )
     predictions, table = report.pop("predictions"), report.pop("labels")
@@ -256,6 +262,7 @@ def evaluate_checkpoint(
             "labels": table.source,
             "scene_names": scene_names,
             "left_out": left_out,
+            "dropped_outliers": [outlier.img_path for outlier in table.dropped_outliers],
             "inference_dtype": None if dtype is None else str(dtype).replace("torch.", ""),
         }
     )

@@ -35,8 +35,7 @@ import numpy as np
 import torch
 
 from c2f.baselines import ImageRetrieval, PoseNetAPR, train_apr
-from c2f.bench import _machine
-from c2f.checkpoint import read_checkpoint
+from c2f.bench import machine_info
 from c2f.config import apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
@@ -44,7 +43,7 @@ from c2f.data.synthetic import ensure_rendered
 from c2f.errors import C2FError
 from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, pose_metrics, predict_dataset, recall_name
 from c2f.files import write_json
-from c2f.model import model_from_checkpoint
+from c2f.predictor import Predictor
 from c2f.train import ensure_trained, read_metrics
 
 #: The committed results of the full study, which notebook 07 reads: seed 0, and seeds 0 and 1
@@ -189,18 +188,15 @@ def run_transformer(preset, seed: int, quick: bool, clusters: int, scene_names) 
     )
     cached = not any(message.startswith(("training", "resuming")) for message in messages)
     data = ensure_rendered(config.synthetic, seed=0)
-    checkpoint = read_checkpoint(checkpoint_path)
-    model = model_from_checkpoint(checkpoint, str(checkpoint_path))
-    if list(checkpoint["scene_names"]) != list(scene_names):
-        raise RuntimeError(
-            f"{checkpoint_path}: scenes {checkpoint['scene_names']} differ from the study's {scene_names}"
-        )
+    predictor = Predictor.from_checkpoint(checkpoint_path)
+    if predictor.scene_names != list(scene_names):
+        raise RuntimeError(f"{checkpoint_path}: scenes {predictor.scene_names} differ from the study's {scene_names}")
     report = evaluate_model(
-        model, data, data / "test.csv", scene_names, resize=config.resize, crop=config.crop, progress=False
+        predictor.model, data, data / "test.csv", scene_names, resize=config.resize, crop=config.crop, progress=False
     )
     for name in ("predictions", "labels", "position_error_m", "orientation_error_deg"):
         report.pop(name)
-    report["steps"] = int(checkpoint["resume"]["step"])
+    report["steps"] = int(predictor.checkpoint["resume"]["step"])
     report["train_s"] = training_seconds(checkpoint_path.parent, config.batch_size)
     return report, cached
 
@@ -299,7 +295,7 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
         "runs": runs,
         "summary": {m: summarise(runs[m], scene_names) for m in methods},
         "wall_s": time.perf_counter() - start,
-        "machine": _machine({}),
+        "machine": machine_info({}),
     }
 
 

@@ -37,7 +37,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from c2f.checkpoint import load_file, make_checkpoint, read_checkpoint, save_atomic
+from c2f.checkpoint import load_file, make_checkpoint, read_checkpoint, save_atomic, upgrade
 from c2f.clustering import Centroids, cluster_targets, fit_centroids
 from c2f.config import TrainConfig, apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
@@ -208,14 +208,20 @@ def train_one_epoch(run: Run, progress=None, on_step=None) -> None:
 
 
 def validate(run: Run, data_root, labels_path) -> dict:
-    """Per-scene median errors on ``labels_path`` (rank 0), appended to the metrics log."""
+    """Per-scene median errors on the rows of ``labels_path`` that are not training rows, in the
+    run's scenes (rank 0), appended to the metrics log."""
     if not run.is_main:
         return {}
+    labels = read_labels(labels_path, outliers="drop" if run.config.drop_outliers else "error")
+    held_out = labels.subset([split != "train" for split in labels.split])
+    if len(held_out) == 0:
+        raise C2FError(f"{labels_path}: no 'val' or 'test' rows to validate on")
+    held_out = held_out.select(scenes=[name for name in run.scene_names if name in set(held_out.scene)])
     run.module.eval()
     report = evaluate_model(
         run.module.model,
         data_root,
-        labels_path,
+        held_out,
         run.scene_names,
         resize=run.config.resize,
         crop=run.config.crop,
@@ -281,11 +287,6 @@ def start_run(config: TrainConfig, data_root, labels_path, out_dir, resume: bool
         world_size,
         config.equalize_scenes,
     )
-    if sampler.steps_per_epoch() == 0:
-        raise C2FError(
-            f"{labels_path}: {len(train_labels)} training rows make no full batch of "
-            f"{config.batch_size} × {world_size} process(es); lower batch_size"
-        )
     run = Run(
         config,
         module,
@@ -300,6 +301,11 @@ def start_run(config: TrainConfig, data_root, labels_path, out_dir, resume: bool
         world_size,
         device,
     )
+    if run.steps_per_epoch == 0:
+        raise C2FError(
+            f"{labels_path}: {len(train_labels)} training rows make no full batch of "
+            f"{config.batch_size} × {world_size} process(es); lower batch_size"
+        )
     if checkpoint is not None:
         _restore(run, checkpoint["resume"])
     if world_size > 1:
@@ -384,9 +390,9 @@ def read_init_checkpoint(path: str) -> tuple[dict, int]:
     file: one of our checkpoints, or the authors' MS-Transformer / c2f weights (8 heads)."""
     raw = load_file(path, "init_from checkpoint")
     if isinstance(raw, dict) and "model" in raw and ("model_config" in raw or "config" in raw):
-        ours = read_checkpoint(path)
+        ours = upgrade(raw, path)
         return ours["model"], int(ours["model_config"].get("heads", 4))
-    return load_official(raw).state_dict(), OFFICIAL_HEADS  # the authors' layout
+    return load_official(raw, source=path).state_dict(), OFFICIAL_HEADS  # the authors' layout
 
 
 def _initialise_from(model: nn.Module, state: dict, source: str) -> list[str]:
@@ -423,6 +429,13 @@ def _starting_point_note(config: TrainConfig, preset_heads: int, init_heads: int
 
 
 def _restore(run: Run, state: dict) -> None:
+    saved_world = int(state.get("world_size", len(state["rng"]) if isinstance(state["rng"], list) else 1))
+    if saved_world != run.world_size:
+        # the sample order, the steps per epoch and the per-rank RNG states all depend on it
+        raise C2FError(
+            f"{run.out_dir / 'last.pt'}: the run was trained with {saved_world} process(es), resumed with "
+            f"{run.world_size}: resume it with the same number of processes"
+        )
     run.module.criterion.load_state_dict(state["loss"])
     run.optimizer.load_state_dict(state["optimizer"])
     run.scheduler.load_state_dict(state["scheduler"])
@@ -466,6 +479,7 @@ def save_run(run: Run, epoch_for_resume: int) -> None:
         "epoch": epoch_for_resume,
         "step": run.step,
         "rng": rng,
+        "world_size": run.world_size,
     }
     save_atomic(
         make_checkpoint(run.module.model, run.scene_names, train_config=run.config.to_dict(), resume=resume),

@@ -62,6 +62,10 @@ def test_overrides_reach_typed_settings_and_unknown_names_are_errors():
         ("crop=300", "crop"),
         ("lr_step=0", "lr_step"),
         ("batch_size=2.5", "batch_size"),
+        ("scenes=office_a", "scenes"),
+        ("freeze=backbone.*", "freeze"),
+        ("adam_betas=[0.9]", "adam_betas"),
+        ("init_from=5", "init_from"),
     ],
 )
 def test_settings_that_cannot_drive_a_run_are_clear_errors(assignment, field):

@@ -9,7 +9,7 @@ import c2f.checkpoint
 from c2f.checkpoint import make_checkpoint
 from c2f.cli import main
 from c2f.config import TrainConfig
-from c2f.data.labels import read_labels
+from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError
 from c2f.evaluate import evaluate_checkpoint, predict_images
 from c2f.export import export_onnx
@@ -126,6 +126,13 @@ def test_the_training_scenes_setting_leaves_other_rows_out(model_and_scenes, min
     assert set(report["scenes"]) == {scene_names[0]}
     assert report["left_out"] == {name: labels.scene.count(name) for name in scene_names[1:]}
     assert np.isfinite(report["average"]["median_position_m"])
+    # with a split, only that split's rows are counted as left out
+    both = Labels.concatenate([read_labels(mini_data / "train.csv"), labels], source="both.csv")
+    report = evaluate_checkpoint(tmp_path / "training.pt", mini_data, both, split="test", progress=False)
+    assert report["left_out"] == {name: labels.scene.count(name) for name in scene_names[1:]}
+    only_other = labels.select(scenes=scene_names[1:])
+    with pytest.raises(C2FError, match="every row is of a scene the model was not trained on"):
+        evaluate_checkpoint(tmp_path / "training.pt", mini_data, only_other, progress=False)
 
 
 def test_unreadable_images_are_user_errors(model_and_scenes, tmp_path):

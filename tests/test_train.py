@@ -74,7 +74,7 @@ def test_short_training_lowers_the_loss(mini_data, tmp_path):
         assert key in metrics[-1]
     checkpoint = load_checkpoint(last)
     assert set(checkpoint) == {"format", "model", "model_config", "train_config", "scene_names", "resume"}
-    assert set(checkpoint["resume"]) == {"optimizer", "scheduler", "loss", "epoch", "step", "rng"}
+    assert set(checkpoint["resume"]) == {"optimizer", "scheduler", "loss", "epoch", "step", "rng", "world_size"}
     assert checkpoint["resume"]["step"] == len(losses) and checkpoint["model"]["position_centroids"].shape == (2, 2, 3)
     with pytest.raises(C2FError, match="exists: pass --resume"):
         train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
@@ -366,3 +366,37 @@ def test_paper_presets_name_their_row_and_warn_without_a_starting_model(mini_dat
     train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lines.append)
     warnings = [line for line in lines if line.startswith("warning: this recipe reproduces Table III")]
     assert len(warnings) == 1 and "no row of the paper" in warnings[0]
+
+
+def test_validation_uses_the_held_out_rows_of_the_runs_scenes(mini_data, tmp_path):
+    scene = read_labels(mini_data / "train.csv").scene_names[0]
+    config = config_for_tests(epochs=1, validate_every=1, scenes=f'["{scene}"]')
+    train(
+        config,
+        mini_data,
+        mini_data / "train.csv",
+        tmp_path / "run",
+        val_labels_path=mini_data / "test.csv",
+        log=lambda *_: None,
+    )
+    (validation,) = [m for m in read_metrics(tmp_path / "run") if "validation" in m]
+    test_rows = read_labels(mini_data / "test.csv").select(scenes=[scene])
+    assert validation["validation"]["images"] == len(test_rows) and validation["epoch"] == 0
+
+
+def test_resuming_with_another_number_of_processes_is_refused(mini_data, tmp_path):
+    config = config_for_tests(epochs=2, max_steps=2)
+    last = train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
+    checkpoint = load_checkpoint(last)
+    assert checkpoint["resume"]["world_size"] == 1
+    checkpoint["resume"]["world_size"] = 2
+    torch.save(checkpoint, last)
+    with pytest.raises(C2FError, match="trained with 2 process"):
+        train(
+            config_for_tests(epochs=2),
+            mini_data,
+            mini_data / "train.csv",
+            tmp_path / "run",
+            resume=True,
+            log=lambda *_: None,
+        )
