@@ -52,6 +52,8 @@ from c2f.model import C2FMSTransformer, model_from_checkpoint
 from c2f.official import OFFICIAL_HEADS, load_official
 from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer, make_scheduler
 
+RUNTIME_ONLY = ("progress", "num_workers", "log_every", "checkpoint_every")
+
 __all__ = ["TrainConfig", "apply_overrides", "ensure_trained", "load_preset", "read_metrics", "train"]
 
 
@@ -333,6 +335,8 @@ def _checkpoint_to_resume(last: Path, resume: bool) -> dict | None:
 def _resumed_config(config: TrainConfig, checkpoint: dict, source: Path, log) -> TrainConfig:
     """The checkpoint's settings; say which of the given ones differ and are ignored."""
     saved = TrainConfig.from_dict(checkpoint["train_config"], source=str(source))
+    # settings that change neither the samples nor the numbers may differ on resume
+    saved = dataclasses.replace(saved, **{name: getattr(config, name) for name in RUNTIME_ONLY})
     changed = [k for k, v in config.to_dict().items() if saved.to_dict().get(k) != v]
     if changed:
         log(f"resuming with the checkpoint's settings; ignoring changed setting(s): {', '.join(changed)}")
@@ -357,7 +361,7 @@ def _fresh_model(config: TrainConfig, train_labels, log) -> tuple[C2FMSTransform
     )
     init_state = init_heads = None
     if config.init_from:
-        init_state, init_heads = read_init_checkpoint(config.init_from)
+        init_state, init_heads = read_init_checkpoint(config.init_from, scene_names)
     for line in _starting_point_note(config, model_config.heads, init_heads):
         log(line)
     # the head count is not in the weights' shapes: take the one the init_from weights were trained with
@@ -385,14 +389,26 @@ def _resumed_model(checkpoint: dict, train_labels, source: Path, labels_path) ->
     return model, centroids
 
 
-def read_init_checkpoint(path: str) -> tuple[dict, int]:
-    """``(state dict in our names, attention heads it was trained with)`` of an ``init_from``
-    file: one of our checkpoints, or the authors' MS-Transformer / c2f weights (8 heads)."""
+SCENE_QUERIES = ("position_scene_queries.weight", "orientation_scene_queries.weight")
+
+
+def read_init_checkpoint(path: str, scene_names: list[str]) -> tuple[dict, int]:
+    """``(state dict in our names and in the order of ``scene_names``, attention heads it was
+    trained with)`` of an ``init_from`` file: one of our checkpoints, or the authors'
+    MS-Transformer / c2f weights (8 heads; their scene order, the sorted names, is assumed)."""
     raw = load_file(path, "init_from checkpoint")
-    if isinstance(raw, dict) and "model" in raw and ("model_config" in raw or "config" in raw):
-        ours = upgrade(raw, path)
-        return ours["model"], int(ours["model_config"].get("heads", 4))
-    return load_official(raw, source=path).state_dict(), OFFICIAL_HEADS  # the authors' layout
+    if not (isinstance(raw, dict) and "model" in raw and ("model_config" in raw or "config" in raw)):
+        return load_official(raw, source=path).state_dict(), OFFICIAL_HEADS  # the authors' layout
+    ours = upgrade(raw, path)
+    state = dict(ours["model"])
+    if list(ours["scene_names"]) != list(scene_names):
+        # one query per scene: take each scene's own by name; a scene the file lacks stays fresh
+        index = {name: i for i, name in enumerate(ours["scene_names"])}
+        for key in SCENE_QUERIES:
+            state.pop(key)
+            if all(name in index for name in scene_names):
+                state[key] = ours["model"][key][[index[name] for name in scene_names]]
+    return state, int(ours["model_config"].get("heads", 4))
 
 
 def _initialise_from(model: nn.Module, state: dict, source: str) -> list[str]:

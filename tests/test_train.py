@@ -400,3 +400,48 @@ def test_resuming_with_another_number_of_processes_is_refused(mini_data, tmp_pat
             resume=True,
             log=lambda *_: None,
         )
+
+
+def test_initialising_takes_each_scenes_own_query_by_name(mini_data, tmp_path):
+    quiet = {"log": lambda *_: None}
+    no_clusters = {"model.position_clusters": 0, "model.orientation_clusters": 0}
+    ms = train(config_for_tests(epochs=1, **no_clusters), mini_data, mini_data / "train.csv", tmp_path / "ms", **quiet)
+    ms_checkpoint = load_checkpoint(ms)
+    second = ms_checkpoint["scene_names"][1]
+    frozen = '["position_scene_queries.*", "orientation_scene_queries.*"]'
+    run = train(
+        config_for_tests(epochs=1, init_from=str(ms), scenes=f'["{second}"]', freeze=frozen),
+        mini_data,
+        mini_data / "train.csv",
+        tmp_path / "one",
+        **quiet,
+    )
+    checkpoint = load_checkpoint(run)
+    assert checkpoint["scene_names"] == [second]
+    for key in ("position_scene_queries.weight", "orientation_scene_queries.weight"):
+        assert torch.equal(checkpoint["model"][key][0], ms_checkpoint["model"][key][1]), key
+
+
+def test_runtime_only_settings_may_change_on_resume(mini_data, tmp_path):
+    class Stop(Exception):
+        pass
+
+    def stop_at_two(step, terms):
+        if step == 2:
+            raise Stop  # as a run killed after its step-2 checkpoint
+
+    with pytest.raises(Stop):
+        train(
+            config_for_tests(epochs=2, checkpoint_every=1),
+            mini_data,
+            mini_data / "train.csv",
+            tmp_path / "run",
+            log=lambda *_: None,
+            on_step=stop_at_two,
+        )
+    lines = []
+    resumed = config_for_tests(epochs=2, checkpoint_every=1, progress=True, log_every=3)
+    last = train(resumed, mini_data, mini_data / "train.csv", tmp_path / "run", resume=True, log=lines.append)
+    checkpoint = load_checkpoint(last)
+    assert checkpoint["resume"]["step"] > 2 and checkpoint["train_config"]["log_every"] == 3
+    assert not any("ignoring changed" in line for line in lines)
