@@ -26,13 +26,10 @@ import dataclasses
 import functools
 import hashlib
 import json
-import os
-import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import nn
 from tqdm.auto import tqdm
@@ -51,6 +48,7 @@ from c2f.loss import C2FLoss
 from c2f.model import C2FMSTransformer, model_from_checkpoint
 from c2f.official import OFFICIAL_HEADS, load_official
 from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer, make_scheduler
+from c2f.processes import distributed, init_distributed, rng_state, seed_everything, set_rng_state
 
 RUNTIME_ONLY = ("progress", "num_workers", "log_every", "checkpoint_every")
 
@@ -246,14 +244,14 @@ def validate(run: Run, data_root, labels_path) -> dict:
 
 def start_run(config: TrainConfig, data_root, labels_path, out_dir, resume: bool, log=print) -> Run:
     """A fresh run, or the run in ``out_dir`` continued from its ``last.pt`` (``resume``)."""
-    rank, world_size, local_rank = _distributed()
-    device = _init_distributed(world_size, local_rank)
+    rank, world_size, local_rank = distributed()
+    device = init_distributed(world_size, local_rank)
     log = log if rank == 0 and log is not None else (lambda *_: None)
     out_dir = Path(out_dir)
     checkpoint = _checkpoint_to_resume(out_dir / "last.pt", resume)
     if checkpoint is not None:
         config = _resumed_config(config, checkpoint, out_dir / "last.pt", log)
-    _seed_everything(config.seed, config.deterministic)
+    seed_everything(config.seed, config.deterministic)
     train_labels = _training_rows(config, labels_path, log)
     if checkpoint is None:
         model, centroids = _fresh_model(config, train_labels, log)
@@ -457,7 +455,7 @@ def _restore(run: Run, state: dict) -> None:
     run.scheduler.load_state_dict(state["scheduler"])
     run.epoch, run.step = int(state["epoch"]), int(state["step"])
     rng = state["rng"]
-    _set_rng_state(rng[run.rank] if isinstance(rng, list) else rng)
+    set_rng_state(rng[run.rank] if isinstance(rng, list) else rng)
 
 
 def _prepare_out_dir(run: Run, resumed: bool) -> None:
@@ -481,7 +479,7 @@ def _prepare_out_dir(run: Run, resumed: bool) -> None:
 
 def save_run(run: Run, epoch_for_resume: int) -> None:
     """Write ``last.pt`` (rank 0; every rank's RNG state is gathered into it)."""
-    rng = _rng_state()
+    rng = rng_state()
     if run.world_size > 1:
         gathered = [None] * run.world_size
         torch.distributed.all_gather_object(gathered, rng)
@@ -515,54 +513,6 @@ def read_metrics(run_dir) -> list[dict]:
     if not path.is_file():
         raise C2FError(f"{path}: no metrics log")
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
-# ---------------------------------------------------------------------------------------------- processes, RNG
-
-
-def _distributed() -> tuple[int, int, int]:
-    """(rank, world size, local rank) from torchrun's environment; (0, 1, 0) otherwise."""
-    return (int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0)))
-
-
-def _init_distributed(world_size: int, local_rank: int) -> torch.device:
-    if torch.cuda.is_available():
-        device = torch.device("cuda", local_rank)
-        torch.cuda.set_device(device)
-        backend = "nccl"
-    else:
-        device = torch.device("cpu")
-        backend = "gloo"
-    if world_size > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group(backend=backend)
-    return device
-
-
-def _seed_everything(seed: int, deterministic: bool) -> None:
-    random.seed(seed)
-    np.random.seed(seed % (2**32))
-    torch.manual_seed(seed)
-    if deterministic:
-        torch.use_deterministic_algorithms(True, warn_only=False)
-        torch.backends.cudnn.benchmark = False
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-
-
-def _rng_state() -> dict:
-    state = {
-        "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state()[1].tolist(),
-        "python": list(random.getstate()[1]),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def _set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 # ---------------------------------------------------------------------------------------------- the cache
