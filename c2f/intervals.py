@@ -65,6 +65,11 @@ def average_of_scene_medians(errors: np.ndarray, scene_ids: np.ndarray) -> float
     return float(np.mean([np.median(errors[scene_ids == scene]) for scene in np.unique(scene_ids)]))
 
 
+def average_of_scene_means(values: np.ndarray, scene_ids: np.ndarray) -> float:
+    """The mean of each scene's values (e.g. 1 for a correct scene, 0 otherwise), averaged over scenes."""
+    return float(np.mean([np.mean(values[scene_ids == scene]) for scene in np.unique(scene_ids)]))
+
+
 def paired_bootstrap_interval(
     errors_a,
     errors_b,
@@ -77,33 +82,60 @@ def paired_bootstrap_interval(
     """Percentile-bootstrap interval of ``statistic(a) − statistic(b)`` over test images.
 
     ``errors_a`` and ``errors_b`` are per-image errors of two methods on the same images (same
-    order); each resample draws every scene's images with replacement, the same draw for both
-    methods, so what is compared stays paired.
+    order): 1-D, or 2-D with one row per seed (the difference is then averaged over the seeds).
+    Each resample draws every scene's images with replacement, the same draw for both methods
+    and every seed, so what is compared stays paired.
     """
-    errors_a = np.asarray(errors_a, dtype=np.float64)
-    errors_b = np.asarray(errors_b, dtype=np.float64)
+    errors_a = np.atleast_2d(np.asarray(errors_a, dtype=np.float64))
+    errors_b = np.atleast_2d(np.asarray(errors_b, dtype=np.float64))
     scene_ids = np.asarray(scene_ids)
-    if not (errors_a.shape == errors_b.shape == scene_ids.shape) or errors_a.ndim != 1:
+    if errors_a.shape != errors_b.shape or errors_a.ndim != 2 or errors_a.shape[1:] != scene_ids.shape:
         raise ValueError(
-            f"paired errors need equal 1-D shapes, got {errors_a.shape}, {errors_b.shape}, {scene_ids.shape}"
+            f"paired errors need equal shapes (seeds × images, or images) over the same images, got "
+            f"{errors_a.shape}, {errors_b.shape} and scene ids {scene_ids.shape}"
         )
+
+    def difference(rows) -> float:
+        ids = scene_ids[rows]
+        return float(
+            np.mean(
+                [statistic(a[rows], ids) - statistic(b[rows], ids) for a, b in zip(errors_a, errors_b, strict=True)]
+            )
+        )
+
     rng = np.random.default_rng(seed)
     rows_of = [np.nonzero(scene_ids == scene)[0] for scene in np.unique(scene_ids)]
-    differences = np.empty(resamples)
+    draws = np.empty(resamples)
     for index in range(resamples):
-        rows = np.concatenate([rng.choice(rows, size=len(rows), replace=True) for rows in rows_of])
-        differences[index] = statistic(errors_a[rows], scene_ids[rows]) - statistic(errors_b[rows], scene_ids[rows])
-    low, high = np.quantile(differences, [0.5 - confidence / 2, 0.5 + confidence / 2])
-    estimate = statistic(errors_a, scene_ids) - statistic(errors_b, scene_ids)
-    return Interval(float(estimate), float(low), float(high), len(errors_a), confidence)
+        draws[index] = difference(np.concatenate([rng.choice(rows, size=len(rows), replace=True) for rows in rows_of]))
+    low, high = np.quantile(draws, [0.5 - confidence / 2, 0.5 + confidence / 2])
+    estimate = difference(np.arange(len(scene_ids)))
+    return Interval(estimate, float(low), float(high), errors_a.shape[1], confidence)
+
+
+#: What the paper says about a difference a − b: lower ("negative"), higher ("positive"), or
+#: that a does not improve on b ("not negative", the paper's "no better" claims).
+DIRECTIONS = ("negative", "positive", "not negative")
 
 
 def verdict(interval: Interval, paper_says: str) -> str:
     """``"holds"``, ``"does not hold"`` or ``"inconclusive"`` for a difference (a − b) that the
-    paper says is ``"negative"`` (a has the lower error) or ``"positive"``."""
-    if paper_says not in ("negative", "positive"):
-        raise ValueError(f"paper_says must be 'negative' or 'positive', got {paper_says!r}")
+    paper says is ``"negative"`` (a has the lower error), ``"positive"``, or ``"not negative"``
+    (a is no better than b). A "no better" claim holds when a is measurably worse, fails when a
+    is measurably better, and with zero inside the interval is inconclusive: no difference was
+    detected, which is not the same as none."""
+    if paper_says not in DIRECTIONS:
+        raise ValueError(f"paper_says must be one of {DIRECTIONS}, got {paper_says!r}")
     if not interval.excludes_zero():
         return "inconclusive"
-    agrees = interval.high < 0 if paper_says == "negative" else interval.low > 0
-    return "holds" if agrees else "does not hold"
+    lower = interval.high < 0
+    if paper_says == "not negative":
+        return "does not hold" if lower else "holds"
+    return "holds" if lower == (paper_says == "negative") else "does not hold"
+
+
+def combined_verdict(intervals: list[Interval], paper_says: str) -> str:
+    """One verdict from several intervals of the same difference (over seeds, over images):
+    a claim holds, or fails, only when every interval says so; otherwise it is inconclusive."""
+    verdicts = {verdict(interval, paper_says) for interval in intervals}
+    return verdicts.pop() if len(verdicts) == 1 else "inconclusive"

@@ -1,28 +1,36 @@
-"""The accuracy study: c2f vs MS-Transformer vs single-scene APRs vs image retrieval, and K.
+"""The accuracy study: the paper's main experiment, its cluster ablation and two baselines.
 
 ``python -m c2f bench accuracy`` trains and evaluates, on one synthetic multi-scene data set
 (the ``bench`` preset: rooms of 7-Scenes scale and outdoor scenes of Cambridge scale, whole
-sequences held out), with the same seeds and the same training budget:
+sequences held out), with the same seeds and the same recipe (``c2f/presets/bench.json``):
 
 - image retrieval, the pose of the nearest training image and the k = 3 interpolation
   (:class:`c2f.baselines.ImageRetrieval`; no training);
 - a PoseNet-style APR per scene (:class:`c2f.baselines.PoseNetAPR`), each trained on its scene
   for the same epochs, so all of them together see as many images as one multi-scene model;
-  evaluated on its own scene's test images (it is *told* the scene: scene accuracy 1 by
-  construction, an advantage the multi-scene models do not have);
-- MS-Transformer (Kx = Kq = 0) and c2f-MS-Transformer with Kx = Kq = K for K in 1, 2, 4, 8,
-  all with the study preset's recipe (``c2f/presets/bench.json``) through ``c2f.train``.
+  it is *told* the scene (scene accuracy 1 by construction);
+- MS-Transformer (Kx = Kq = 0), and c2f-MS-Transformer trained from scratch ("w/o init", the
+  paper's Table II / III row and Table X's setting) with Kx = Kq = K for K in 1, 2, 4, 8;
+- **the paper's main experiment**: c2f (K = ``MAIN_CLUSTERS``) initialised from the study's own
+  trained MS-Transformer (same seed, same data) and trained ``FINE_TUNE`` more epochs with its
+  clusters; and, so that it is not compared at a hidden larger budget, the same MS-Transformer
+  trained the same extra epochs without clusters (``ms_transformer_longer``): the two start from
+  the same weights and differ only in the clusters.
 
-The result is the paper-style table (per-scene median position / orientation error, their
-average over scenes) and recall at the evaluation's thresholds, per method; with several seeds,
-the mean and the spread (sample standard deviation) over seeds. The data set is rendered once
-(data seed 0); the seeds change initialisation, sample order and augmentation. Transformer runs
-are cached (``c2f.train.ensure_trained``) so a repeated study only re-evaluates them.
+Every c2f row is evaluated under both protocols (:data:`c2f.evaluate.PROTOCOLS`): ``ours``
+(image only) and ``authors`` (the authors' test code: the true scene's centroids and the true
+pose's cluster), which is how the paper's c2f rows were measured. Each run keeps its per-image
+errors, so that :mod:`c2f.claims` can pair methods image by image.
 
-``quick=True`` runs every method on the ``tiny`` scenes (whatever ``preset`` says) with a few
-training steps: every row and column of the real study in seconds, for tests and smoke runs,
-not for conclusions. The scene accuracy in the table is the mean over scenes of each scene's
-share of correctly classified test images.
+Seeds: the rows that the paper's main claims compare (``ALL_SEEDS``) run on every seed; the
+ablation rows K = 1, 2, 8, the per-scene APRs and retrieval (no randomness) run on the first
+seed only, to keep the three-seed study within about 100 minutes on 2 CPU cores. Each row
+records its training cost: its own steps and seconds, and the total with the run it started
+from. Transformer runs are cached (``c2f.train.ensure_trained``), so a repeated study only
+re-evaluates them.
+
+``quick=True`` runs every row on the ``tiny`` scenes with a few training steps: the full
+study's structure in a few minutes, for tests and smoke runs, not for conclusions.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ import torch
 
 from c2f.baselines import ImageRetrieval, PoseNetAPR, train_apr
 from c2f.bench import machine_info
+from c2f.claims import claims_table, format_claims, scaling_check
 from c2f.config import apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
@@ -46,26 +55,36 @@ from c2f.files import write_json
 from c2f.predictor import Predictor
 from c2f.train import ensure_trained, read_metrics
 
-#: The committed results of the full study, which notebook 07 reads: seed 0, and seeds 0 and 1
-#: (``--repeats 2``; the same seed-0 runs, from the cache, plus a second seed).
+#: The committed full study (seeds 0, 1, 2), which notebook 07 and the README read.
 COMMITTED_RESULTS = Path(__file__).resolve().parents[1] / "data" / "results" / "accuracy_bench.json"
-COMMITTED_TWO_SEEDS = COMMITTED_RESULTS.with_name("accuracy_bench_2seeds.json")
 CLUSTER_COUNTS = (1, 2, 4, 8)
+MAIN_CLUSTERS = 4  # the bench preset's K, the paper's choice for Cambridge (Table X's bold row)
 RETRIEVAL_K = 3
 METHODS = (
     "retrieval_nearest",
     "retrieval_interpolated",
     "posenet",
     "ms_transformer",
+    "ms_transformer_longer",
     *(f"c2f_k{k}" for k in CLUSTER_COUNTS),
+    "c2f_init",
 )
+#: The rows every seed runs: the ones the paper's main claims compare.
+ALL_SEEDS = ("ms_transformer", "ms_transformer_longer", f"c2f_k{MAIN_CLUSTERS}", "c2f_init")
 METHOD_LABELS = {
     "retrieval_nearest": "retrieval, nearest image",
     "retrieval_interpolated": f"retrieval, {RETRIEVAL_K}-NN interpolated",
     "posenet": "PoseNet-style APR per scene*",
     "ms_transformer": "MS-Transformer (K=0)",
-    **{f"c2f_k{k}": f"c2f-MS-Transformer K={k}" for k in CLUSTER_COUNTS},
+    "ms_transformer_longer": "MS-Transformer, trained longer",
+    **{f"c2f_k{k}": f"c2f K={k} w/o init" for k in CLUSTER_COUNTS},
+    "c2f_init": f"c2f K={MAIN_CLUSTERS} init from MS-T",
 }
+#: The extra training of the two rows that start from the trained MS-Transformer: full study,
+#: and quick study. The paper gives no length for it; half the from-scratch epochs, with the
+#: learning-rate step at the same share of the run.
+FINE_TUNE = ("epochs=5", "lr_step=4")
+QUICK_FINE_TUNE = ("max_steps=3",)
 STATISTICS = (
     "median_position_m",
     "median_orientation_deg",
@@ -90,18 +109,29 @@ QUICK_OVERRIDES = (
 )
 
 
-def study_overrides(quick: bool, clusters: int) -> list[str]:
-    """The ``--set`` overrides of one Transformer run of the study (all but the seed)."""
-    return (list(QUICK_OVERRIDES) if quick else []) + [
+def method_clusters(method: str) -> int:
+    """K of a Transformer row (0: MS-Transformer)."""
+    if method.startswith("ms_transformer"):
+        return 0
+    return MAIN_CLUSTERS if method == "c2f_init" else int(method[len("c2f_k") :])
+
+
+def study_overrides(quick: bool, clusters: int, init_from=None) -> list[str]:
+    """The ``--set`` overrides of one Transformer run of the study (all but the seed); with
+    ``init_from``, the extra training of a run that starts from that checkpoint."""
+    overrides = (list(QUICK_OVERRIDES) if quick else []) + [
         f"model.position_clusters={clusters}",
         f"model.orientation_clusters={clusters}",
     ]
+    if init_from is not None:
+        overrides += [*(QUICK_FINE_TUNE if quick else FINE_TUNE), f"init_from={init_from}"]
+    return overrides
 
 
-def study_config(preset: str, seed: int, quick: bool, clusters: int):
+def study_config(preset: str, seed: int, quick: bool, clusters: int, init_from=None):
     """The training config of one Transformer run of the study."""
 
-    return apply_overrides(load_preset(preset), [f"seed={seed}", *study_overrides(quick, clusters)])
+    return apply_overrides(load_preset(preset), [f"seed={seed}", *study_overrides(quick, clusters, init_from)])
 
 
 def _metrics(pose, true_pose, scene, true_scene, scene_names) -> dict:
@@ -178,27 +208,68 @@ def run_posenet(data, config, scene_names, seed: int, log=None) -> dict:
     return {"posenet": _metrics(np.concatenate(poses), np.concatenate(true_poses), scene, scene, scene_names)}
 
 
-def run_transformer(preset, seed: int, quick: bool, clusters: int, scene_names) -> tuple[dict, bool]:
-    """Train (or reuse from the cache) and evaluate one MS-Transformer / c2f run; (report, cached)."""
+def run_transformer(preset, seed: int, quick: bool, method: str, scene_names, base=None) -> tuple[dict, bool, Path]:
+    """Train (or reuse from the cache) and evaluate one Transformer row; (report, cached, checkpoint).
 
-    config = study_config(preset, seed, quick, clusters)
+    ``base``: the (report, checkpoint) of the MS-Transformer that ``ms_transformer_longer`` and
+    ``c2f_init`` start from. c2f rows are evaluated under both protocols (``report["authors"]``).
+    """
+    clusters = method_clusters(method)
+    init_from = None if base is None else base[1]
+    config = study_config(preset, seed, quick, clusters, init_from)
     messages = []
     checkpoint_path = ensure_trained(
-        preset, seed=seed, overrides=study_overrides(quick, clusters), data_seed=0, log=messages.append
+        preset,
+        seed=seed,
+        overrides=study_overrides(quick, clusters, init_from),
+        data_seed=0,
+        log=messages.append,
     )
     cached = not any(message.startswith(("training", "resuming")) for message in messages)
     data = ensure_rendered(config.synthetic, seed=0)
     predictor = Predictor.from_checkpoint(checkpoint_path)
     if predictor.scene_names != list(scene_names):
         raise RuntimeError(f"{checkpoint_path}: scenes {predictor.scene_names} differ from the study's {scene_names}")
-    report = evaluate_model(
-        predictor.model, data, data / "test.csv", scene_names, resize=config.resize, crop=config.crop, progress=False
-    )
-    for name in ("predictions", "labels", "position_error_m", "orientation_error_deg"):
-        report.pop(name)
+    reports = {}
+    for protocol in ("ours", "authors") if clusters else ("ours",):
+        full = evaluate_model(
+            predictor.model,
+            data,
+            data / "test.csv",
+            scene_names,
+            resize=config.resize,
+            crop=config.crop,
+            progress=False,
+            protocol=protocol,
+        )
+        if not np.array_equal(full["predictions"]["true_scene"], full["labels"].scene_ids(scene_names)):
+            raise RuntimeError(
+                "the evaluation's images are not in the test file's order: per-image errors would not pair"
+            )
+        reports[protocol] = {
+            **{key: full[key] for key in ("scenes", "average", "overall")},
+            "errors": per_image_errors(full),
+        }
+    report = {**reports["ours"], "evaluated_under": list(reports)}
+    if "authors" in reports:
+        report["authors"] = reports["authors"]
     report["steps"] = int(predictor.checkpoint["resume"]["step"])
     report["train_s"] = training_seconds(checkpoint_path.parent, config.batch_size)
-    return report, cached
+    report["initialised_from"] = None if base is None else "ms_transformer"
+    report["total_steps"] = report["steps"] + (0 if base is None else base[0]["total_steps"])
+    report["total_train_s"] = report["train_s"] + (0.0 if base is None else base[0]["total_train_s"])
+    return report, cached, checkpoint_path
+
+
+def per_image_errors(report: dict) -> dict:
+    """The per-image errors of an evaluation report (test-file order), rounded for the JSON:
+    0.1 mm, 0.001°, and whether the scene was classified correctly."""
+    predictions = report["predictions"]
+    return {
+        "position_m": [round(float(v), 4) for v in report["position_error_m"]],
+        "orientation_deg": [round(float(v), 3) for v in report["orientation_error_deg"]],
+        "scene_correct": [int(v) for v in predictions["scene"] == predictions["true_scene"]],
+    }
 
 
 def training_seconds(run_dir, batch_size: int) -> float:
@@ -221,16 +292,48 @@ def scene_extents(labels) -> dict:
     return extents
 
 
-def _transformer_job(method, preset, seed, quick, clusters, scene_names):
-    def job():
-        report, cached = run_transformer(preset, seed, quick, clusters, scene_names)
-        return {method: report}, cached
+def _study_jobs(methods, preset, seed, first_seed, quick, data, scene_names, retrieval, log):
+    """(row names, job) of one seed, in order: retrieval, PoseNet, MS-Transformer, the rows that
+    start from it, the ablation; a job returns (reports by row, cached)."""
+    config = study_config(preset, seed, quick, 0)
+    wanted = [m for m in methods if seed == first_seed or m in ALL_SEEDS]
+    jobs = []
+    if {"retrieval_nearest", "retrieval_interpolated"} & set(wanted):
+        # No training and no randomness: computed once.
+        def retrieval_job():
+            cached = bool(retrieval)
+            if not cached:
+                retrieval.update(run_retrieval(data, config, scene_names))
+            return retrieval, cached
 
-    return job
+        jobs.append((("retrieval_nearest", "retrieval_interpolated"), retrieval_job))
+    if "posenet" in wanted:
+        jobs.append((("posenet",), lambda: (run_posenet(data, config, scene_names, seed, log), False)))
+    base = {}  # the MS-Transformer's (report, checkpoint), which the init rows start from
+
+    def transformer_job(method):
+        def job():
+            starts_from_base = method in ("ms_transformer_longer", "c2f_init")
+            if method == "ms_transformer" or (starts_from_base and not base):
+                report, cached, checkpoint = run_transformer(preset, seed, quick, "ms_transformer", scene_names)
+                base["ms_transformer"] = (report, checkpoint)
+                if method == "ms_transformer":
+                    return {method: report}, cached
+            report, cached, _ = run_transformer(
+                preset, seed, quick, method, scene_names, base=base["ms_transformer"] if starts_from_base else None
+            )
+            return {method: report}, cached
+
+        return job
+
+    transformers = [m for m in METHODS if m in wanted and m.startswith(("ms_transformer", "c2f_"))]
+    jobs += [((method,), transformer_job(method)) for method in transformers]
+    return jobs
 
 
 def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, methods=METHODS, log=print) -> dict:
-    """Every method of ``methods`` for every seed; see the module docstring. JSON-serialisable."""
+    """Every method of ``methods`` (the rows outside ``ALL_SEEDS`` on the first seed only); see
+    the module docstring. JSON-serialisable, and the claims table included."""
 
     unknown = sorted(set(methods) - set(METHODS))
     if unknown:
@@ -240,29 +343,12 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
     config = study_config(preset, 0, quick, 0)
     data = ensure_rendered(config.synthetic, seed=0, progress=bool(log))
     train_labels = read_labels(data / "train.csv")
+    test_labels = read_labels(data / "test.csv")
     scene_names = train_labels.scene_names
     runs = {method: [] for method in methods}
     retrieval = {}
     for seed in seeds:
-        seed_config = study_config(preset, seed, quick, 0)
-        jobs = []
-        if {"retrieval_nearest", "retrieval_interpolated"} & set(methods):
-            # No training and no randomness: computed once, the same rows for every seed.
-            def retrieval_job(seed_config=seed_config):
-                cached = bool(retrieval)
-                if not cached:
-                    retrieval.update(run_retrieval(data, seed_config, scene_names))
-                return retrieval, cached
-
-            jobs.append((("retrieval_nearest", "retrieval_interpolated"), retrieval_job))
-        if "posenet" in methods:
-            posenet_job = lambda cfg=seed_config, s=seed: (run_posenet(data, cfg, scene_names, s, log), False)  # noqa: E731
-            jobs.append((("posenet",), posenet_job))
-        for method in methods:
-            if method == "ms_transformer" or method.startswith("c2f_k"):
-                clusters = 0 if method == "ms_transformer" else int(method[len("c2f_k") :])
-                jobs.append(((method,), _transformer_job(method, preset, seed, quick, clusters, scene_names)))
-        for names, job in jobs:
+        for names, job in _study_jobs(methods, preset, seed, seeds[0], quick, data, scene_names, retrieval, log):
             names = [name for name in names if name in methods]
             began = time.perf_counter()
             reports, cached = job()
@@ -276,6 +362,7 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
                 }
                 if "train_s" not in row:  # retrieval and PoseNet: what computing them took (once)
                     row["train_s"] = runs[name][0]["train_s"] if cached else wall
+                    row["total_train_s"] = row["train_s"]
                 runs[name].append(row)
             if log:
                 average = reports[names[0]]["average"]
@@ -284,19 +371,25 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
                     f"{' (cached run)' if cached else ''}; average {average['median_position_m']:.3f} m / "
                     f"{average['median_orientation_deg']:.2f}°"
                 )
-    return {
+    study = {
         "preset": preset,
         "quick": bool(quick),
         "seeds": [int(s) for s in seeds],
         "scene_names": scene_names,
         "scene_extent_m": scene_extents(train_labels),
+        "test_scene_ids": [int(v) for v in test_labels.scene_ids(scene_names)],
         "methods": list(methods),
         "labels": {m: METHOD_LABELS[m] for m in methods},
+        "fine_tune": list(QUICK_FINE_TUNE if quick else FINE_TUNE),
+        "main_clusters": MAIN_CLUSTERS,
         "runs": runs,
         "summary": {m: summarise(runs[m], scene_names) for m in methods},
-        "wall_s": time.perf_counter() - start,
         "machine": machine_info({}),
     }
+    study["scaling"] = scaling_check(config, quick=quick)
+    study["claims"] = claims_table(study)
+    study["wall_s"] = time.perf_counter() - start
+    return study
 
 
 def _spread(values) -> dict:
@@ -309,17 +402,23 @@ def _spread(values) -> dict:
     }
 
 
-def summarise(method_runs: list[dict], scene_names) -> dict:
-    """Mean / std / min / max over seeds of every statistic, per scene, averaged and overall."""
+def summarise(method_runs: list[dict], scene_names, protocol: str = "ours") -> dict:
+    """Mean / std / min / max over seeds of every statistic, per scene, averaged and overall;
+    for c2f rows also under the authors' protocol (``summary["authors"]``)."""
+    reports = [run if protocol == "ours" else run[protocol] for run in method_runs]
     summary = {"scenes": {}, "seeds": len(method_runs)}
     for name in scene_names:
         summary["scenes"][name] = {
-            key: _spread([run["scenes"][name][key] for run in method_runs]) for key in STATISTICS
+            key: _spread([report["scenes"][name][key] for report in reports]) for key in STATISTICS
         }
     for part in ("average", "overall"):
-        summary[part] = {key: _spread([run[part][key] for run in method_runs]) for key in STATISTICS}
-    summary["wall_s"] = _spread([run["wall_s"] for run in method_runs])
-    summary["train_s"] = _spread([run["train_s"] for run in method_runs])
+        summary[part] = {key: _spread([report[part][key] for report in reports]) for key in STATISTICS}
+    if protocol == "ours":
+        for key in ("wall_s", "train_s", "total_train_s", "steps", "total_steps"):
+            if all(key in run for run in method_runs):
+                summary[key] = _spread([run[key] for run in method_runs])
+        if all("authors" in run for run in method_runs):
+            summary["authors"] = summarise(method_runs, scene_names, protocol="authors")
     return summary
 
 
@@ -330,9 +429,31 @@ def _cell(statistics: dict, spread: bool) -> str:
     return f"{position['mean']:.2f}/{orientation['mean']:.1f}"
 
 
+def _table_lines(study: dict, methods, width: int, column: int, spread: bool, protocol: str = "ours") -> list[str]:
+    scenes = study["scene_names"]
+    lines = []
+    for method in methods:
+        values = study["summary"][method]
+        values = values if protocol == "ours" else values[protocol]
+        line = f"{study['labels'][method]:<{width}}" + "".join(
+            f"{_cell(values['scenes'][name], spread):>{column}}" for name in scenes
+        )
+        line += f"{_cell(values['average'], spread):>{column}}"
+        accuracy = values["average"]["scene_accuracy"]["std" if spread else "mean"]
+        cost = study["summary"][method]
+        line += f"{accuracy:>10.3f}{values['seeds']:>6}"
+        if protocol == "ours" and not spread:
+            line += f"{cost['total_train_s']['mean']:>9.0f}" + (
+                f"{cost['total_steps']['mean']:>8.0f}" if "total_steps" in cost else f"{'-':>8}"
+            )
+        lines.append(line)
+    return lines
+
+
 def format_accuracy(study: dict) -> str:
-    """The paper-style table (median m / ° per scene, average over scenes), the spread over
-    seeds when there are several, and recall over all test images."""
+    """The paper-style tables (median m / ° per scene, average over scenes; mean over the seeds
+    each row ran), their spread over seeds, the c2f rows under the authors' protocol, recall,
+    and the claims table."""
     scenes, summary = study["scene_names"], study["summary"]
     width = max(len(label) for label in study["labels"].values()) + 2
     column = max(13, max(len(name) for name in scenes) + 2)
@@ -340,59 +461,57 @@ def format_accuracy(study: dict) -> str:
         f"{'method':<{width}}"
         + "".join(f"{name:>{column}}" for name in scenes)
         + f"{'average':>{column}}"
-        + f"{'scene acc':>10}{'train s':>9}"
+        + f"{'scene acc':>10}{'seeds':>6}"
     )
-    seeds = len(study["seeds"])
+    seeds = study["seeds"]
     lines = [
-        f"median position m / orientation ° on held-out sequences ({study['preset']} scenes, "
-        f"{'mean over ' + str(seeds) + ' seeds' if seeds > 1 else 'seed ' + str(study['seeds'][0])}"
-        f"{', quick run: not for conclusions' if study['quick'] else ''})",
-        header,
+        f"median position m / orientation ° on held-out sequences ({study['preset']} scenes, protocol 'ours', "
+        f"seeds {', '.join(map(str, seeds))}: each row's mean over the seeds it ran"
+        f"{'; quick run: not for conclusions' if study['quick'] else ''})",
+        header + f"{'train s':>9}{'steps':>8}",
+        *_table_lines(study, study["methods"], width, column, spread=False),
     ]
-    tables = [False, True] if seeds > 1 else [False]
-    for spread in tables:
-        if spread:
-            lines += ["", "spread over seeds (sample standard deviation, m / °)", header]
-        for method in study["methods"]:
-            values = summary[method]
-            line = f"{study['labels'][method]:<{width}}" + "".join(
-                f"{_cell(values['scenes'][name], spread):>{column}}" for name in scenes
-            )
-            line += f"{_cell(values['average'], spread):>{column}}"
-            accuracy = values["average"]["scene_accuracy"]["std" if spread else "mean"]
-            line += f"{accuracy:>10.3f}{values['train_s']['mean']:>9.0f}"
-            lines.append(line)
-    lines += ["", "recall over all test images (share within both thresholds)"]
+    several = [m for m in study["methods"] if summary[m]["seeds"] > 1]
+    if several:
+        lines += ["", "spread over seeds (sample standard deviation, m / °)", header]
+        lines += _table_lines(study, several, width, column, spread=True)
+    c2f_rows = [m for m in study["methods"] if "authors" in summary[m]]
+    if c2f_rows:
+        lines += [
+            "",
+            "c2f rows under the authors' protocol (true scene's centroids, true pose's cluster: how the "
+            "paper's c2f rows were measured)",
+            header,
+            *_table_lines(study, c2f_rows, width, column, spread=False, protocol="authors"),
+        ]
+        for method in c2f_rows:
+            ours, authors = summary[method]["average"], summary[method]["authors"]["average"]
+            gap = [authors[key]["mean"] - ours[key]["mean"] for key in ("median_position_m", "median_orientation_deg")]
+            lines.append(f"  {study['labels'][method]}: authors − ours {gap[0]:+.2f} m / {gap[1]:+.1f}°")
+    lines += ["", "recall over all test images (share within both thresholds), protocol 'ours'"]
     names = [recall_name(m, d) for m, d in RECALL_THRESHOLDS]
     titles = [f"{f'{m * 100:g}cm' if m < 1 else f'{m:g}m'}/{d:g}°" for m, d in RECALL_THRESHOLDS]
     lines.append(f"{'method':<{width}}" + "".join(f"{title:>11}" for title in titles))
     for method in study["methods"]:
         overall = summary[method]["overall"]
         lines.append(f"{study['labels'][method]:<{width}}" + "".join(f"{overall[n]['mean']:>11.3f}" for n in names))
-    lines.append(
-        "* told the scene of each test image (one model per scene), so its scene accuracy is 1 by construction"
-    )
-    lines.append(
-        "train s: training time on this machine (Transformers: from each run's log, also when the run "
-        "came from the cache; PoseNet: training and evaluation of all scenes; retrieval: describing and "
-        "searching)"
-    )
-    cached = sum(
-        run["cached"]
-        for method in study["methods"]
-        for run in study["runs"][method]
-        if method == "ms_transformer" or method.startswith("c2f_")
-    )
+    lines += [
+        "* told the scene of each test image (one model per scene), so its scene accuracy is 1 by construction",
+        "train s / steps: the row's whole training cost, including the MS-Transformer it started from "
+        f"(init rows: + {' '.join(study['fine_tune'])}); Transformers' seconds from each run's log, also "
+        "when the run came from the cache; PoseNet: training and evaluation of all scenes; retrieval: "
+        "describing and searching",
+    ]
+    cached = sum(run["cached"] for method in study["methods"] for run in study["runs"][method] if "steps" in run)
     lines.append(
         f"study wall time {study['wall_s'] / 60:.1f} min on {study['machine']['threads']} thread(s)"
         + (
-            f"; {cached} Transformer run(s) came from the cache (their training time is under "
-            "'train s', not in the wall time)"
+            f"; {cached} Transformer run(s) came from the cache (their training time is not in the wall time)"
             if cached
             else ""
         )
     )
-    return "\n".join(lines)
+    return "\n".join(lines) + "\n\n" + format_claims(study["claims"])
 
 
 def run_accuracy(out=None, quick: bool = False, repeats: int = 1, preset: str = "bench", log=print) -> dict:
