@@ -352,3 +352,35 @@ def format_claims(rows: list[dict]) -> str:
                 f"{_interval_text(result['seed_interval'], unit)}  → {result['verdict']}"
             )
     return "\n".join(lines)
+
+
+def _result_cell(row: dict, protocol: str) -> str:
+    result = row["results"].get(protocol)
+    if result is None:
+        return "—"
+    if row["key"] == "scaling":
+        growth = result["runtime_growth_100"]
+        return (
+            f"1 → 100 scenes: runtime {growth['estimate']:+.1%} [{growth['low']:+.1%}, {growth['high']:+.1%}], "
+            f"size {result['size_growth_100']:+.1%}: **{result['verdict']}**"
+        )
+    unit = row["unit"] and f" {row['unit']}".replace(" °", "°")
+    image, seed = result["image_interval"], result["seed_interval"]
+    seeds = f"seeds [{seed['low']:+.2f}, {seed['high']:+.2f}]" if seed else "1 seed"
+    value = (
+        f"{result['a']:.1%} (bar {row['threshold']:.0%})" if row["b"] is None else f"{result['estimate']:+.2f}{unit}"
+    )
+    return f"{value} (difference: images [{image['low']:+.2f}, {image['high']:+.2f}], {seeds}): **{result['verdict']}**"
+
+
+def claims_markdown(rows: list[dict]) -> str:
+    """The claims table as Markdown (the README's, generated from the committed study)."""
+    lines = [
+        "| # | the paper's claim | paper | ours, authors' protocol | ours, image only |",
+        "|---|---|---|---|---|",
+    ]
+    for number, row in enumerate(rows, 1):
+        text = row["text"] + ("" if row["paper_claim"] else " *(our control, not a claim of the paper)*")
+        cells = [str(number), text, row["evidence"], _result_cell(row, "authors"), _result_cell(row, "ours")]
+        lines.append("| " + " | ".join(cell.replace("|", "/") for cell in cells) + " |")
+    return "\n".join(lines)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
+from tqdm import tqdm  # the text bar: a notebook keeps its final state (a widget bar is saved at 0 %)
 
 from c2f.clustering import Centroids, cluster_targets
 from c2f.data.dataset import PoseDataset

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 from torch import nn
-from tqdm.auto import tqdm
+from tqdm import tqdm  # the text bar: a notebook keeps its final state (a widget bar is saved at 0 %)
 
 from c2f.checkpoint import load_file, make_checkpoint, read_checkpoint, save_atomic, upgrade
 from c2f.clustering import Centroids, cluster_targets, fit_centroids

@@ -13,13 +13,25 @@ from conftest import REPO_ROOT, tiny_overrides
 
 from c2f.baselines import ImageRetrieval, PoseNetAPR, train_apr
 from c2f.checkpoint import read_checkpoint
+from c2f.claims import claims
 from c2f.config import TrainConfig, apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
+from c2f.data.synthetic import ensure_rendered
 from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, predict_dataset, recall_name
 from c2f.geometry import orientation_error_deg, position_error
+from c2f.intervals import average_of_scene_means, average_of_scene_medians
 from c2f.model import model_from_checkpoint
-from c2f.train import train
+from c2f.study import (
+    ALL_SEEDS,
+    MAIN_CLUSTERS,
+    METHODS,
+    format_accuracy,
+    run_accuracy,
+    study_config,
+    study_overrides,
+)
+from c2f.train import ensure_trained, start_run, train
 
 
 def median_errors(predicted, true):
@@ -166,12 +178,16 @@ def test_transformer_training_lowers_the_error_with_and_without_clusters(mini_da
         assert errors[1] < errors[0], (clusters, errors)
 
 
-def test_quick_study_fills_every_row_and_column(tmp_path):
-    from c2f.study import METHODS, format_accuracy, run_accuracy
-
-    out = tmp_path / "accuracy.json"
+@pytest.fixture(scope="module")
+def quick_study(tmp_path_factory):
+    """The quick study on two seeds, saved and read back as JSON (what the notebook reads)."""
+    out = tmp_path_factory.mktemp("study") / "accuracy.json"
     study = run_accuracy(out=out, quick=True, repeats=2, log=None)
-    saved = json.loads(out.read_text())
+    return study, json.loads(out.read_text())
+
+
+def test_quick_study_fills_every_row_and_column(quick_study):
+    study, saved = quick_study
     assert saved["methods"] == list(METHODS) and saved["seeds"] == [0, 1] and saved["quick"] is True
     statistics = [
         "median_position_m",
@@ -179,31 +195,91 @@ def test_quick_study_fills_every_row_and_column(tmp_path):
         "scene_accuracy",
         *(recall_name(m, d) for m, d in RECALL_THRESHOLDS),
     ]
+    images = len(saved["test_scene_ids"])
     for method in METHODS:
         runs = saved["runs"][method]
-        assert [run["seed"] for run in runs] == [0, 1]
+        assert [run["seed"] for run in runs] == ([0, 1] if method in ALL_SEEDS else [0])
+        c2f = method.startswith("c2f_")
         for run in runs:
-            assert set(run["scenes"]) == set(saved["scene_names"])
-            assert all(math.isfinite(run["scenes"][s][k]) for s in saved["scene_names"] for k in statistics)
+            reports = [run, run["authors"]] if c2f else [run]
+            assert ("authors" in run) == c2f
+            for report in reports:
+                assert set(report["scenes"]) == set(saved["scene_names"])
+                assert all(math.isfinite(report["scenes"][s][k]) for s in saved["scene_names"] for k in statistics)
+            if "steps" in run:  # a Transformer: per-image errors, for pairing
+                assert all(len(report["errors"][key]) == images for report in reports for key in report["errors"])
         summary = saved["summary"][method]
         for scene in saved["scene_names"]:
             values = [run["scenes"][scene]["median_position_m"] for run in runs]
             cell = summary["scenes"][scene]["median_position_m"]
             assert cell["mean"] == pytest.approx(np.mean(values))
-            assert cell["std"] == pytest.approx(np.std(values, ddof=1))
-        assert summary["average"]["median_position_m"]["mean"] == pytest.approx(
-            np.mean([run["average"]["median_position_m"] for run in runs])
-        )
+            assert cell["std"] == pytest.approx(np.std(values, ddof=1) if len(values) > 1 else 0.0)
+        if c2f:
+            authors = [run["authors"]["average"]["median_position_m"] for run in runs]
+            assert summary["authors"]["average"]["median_position_m"]["mean"] == pytest.approx(np.mean(authors))
     assert set(saved["scene_extent_m"]) == set(saved["scene_names"])
     assert all(extent > 0 for extent in saved["scene_extent_m"].values())
     # The per-scene APRs are told the scene; the others have to find it.
     assert all(run["scene_accuracy"] == 1.0 for run in saved["runs"]["posenet"])
+    keys = [row["key"] for row in saved["claims"]]
+    assert keys == [claim.key for claim in claims(MAIN_CLUSTERS)] + ["scaling"]
+    for row in saved["claims"]:
+        protocols = {"ours"} if row["key"] in ("scene_classification", "scaling") else {"ours", "authors"}
+        assert set(row["results"]) == protocols
+        assert all(
+            result["verdict"] in ("holds", "does not hold", "inconclusive") for result in row["results"].values()
+        )
     text = format_accuracy(study)
     for label in study["labels"].values():
         assert label in text
     for scene in saved["scene_names"]:
         assert scene in text
-    assert "spread over seeds" in text and "recall" in text
+    assert "spread over seeds" in text and "recall" in text and "authors' protocol" in text
+    assert all(row["text"] in text for row in saved["claims"])
+
+
+def test_per_image_errors_give_back_the_reported_medians(quick_study):
+    _, saved = quick_study
+    scene_ids = np.asarray(saved["test_scene_ids"])
+    for method in METHODS:
+        for run in saved["runs"][method]:
+            for report in [run, run.get("authors")] if "steps" in run else []:
+                if report is None:
+                    continue
+                errors = report["errors"]
+                for key, name in (("position_m", "median_position_m"), ("orientation_deg", "median_orientation_deg")):
+                    average = average_of_scene_medians(np.asarray(errors[key]), scene_ids)
+                    assert average == pytest.approx(report["average"][name], abs=1e-3), (method, key)
+                accuracy = average_of_scene_means(np.asarray(errors["scene_correct"]), scene_ids)
+                assert accuracy == pytest.approx(report["average"]["scene_accuracy"])
+
+
+def test_init_rows_start_from_the_ms_transformers_weights(quick_study, tmp_path):
+    _, saved = quick_study
+    base = ensure_trained("tiny", seed=0, overrides=study_overrides(True, 0), data_seed=0, log=None)
+    for method, clusters in (("c2f_init", MAIN_CLUSTERS), ("ms_transformer_longer", 0)):
+        overrides = study_overrides(True, clusters, init_from=base)
+        trained = read_checkpoint(ensure_trained("tiny", seed=0, overrides=overrides, data_seed=0, log=None))
+        assert trained["train_config"]["init_from"] == str(base)
+        # The model such a run starts from: every tensor of the MS-Transformer that the c2f
+        # model has, except the centroids; only the cluster classifiers are new.
+        config = study_config("tiny", 0, True, clusters, init_from=base)
+        data = ensure_rendered(config.synthetic, seed=0)
+        start = start_run(config, data, data / "train.csv", tmp_path / method, resume=False, log=None)
+        fresh = start.module.model.state_dict()
+        ms_state = read_checkpoint(base)["model"]
+        copied = [key for key in fresh if key in ms_state and "centroids" not in key]
+        assert sorted(set(fresh) - set(copied) - {"position_centroids", "orientation_centroids"}) == (
+            sorted(f"{b}_cluster_classifier.{p}" for b in ("orientation", "position") for p in ("bias", "weight"))
+            if clusters
+            else []
+        )
+        for key in copied:
+            assert torch.equal(fresh[key], ms_state[key]), key
+        row, base_row = saved["runs"][method][0], saved["runs"]["ms_transformer"][0]
+        assert row["initialised_from"] == "ms_transformer" and row["steps"] == 3
+        assert row["total_steps"] == base_row["steps"] + row["steps"]
+        assert row["total_train_s"] == pytest.approx(base_row["train_s"] + row["train_s"])
 
 
 def test_bench_accuracy_rejects_a_bad_repeat_count():

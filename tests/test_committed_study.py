@@ -1,0 +1,64 @@
+"""The committed accuracy study is whole, its claims follow from its own per-image errors, and
+the README's claims table is the one generated from it."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import REPO_ROOT
+
+from c2f.claims import claims_markdown, claims_table
+from c2f.study import ALL_SEEDS, COMMITTED_RESULTS, METHODS
+
+
+@pytest.fixture(scope="module")
+def committed():
+    return json.loads(COMMITTED_RESULTS.read_text())
+
+
+def test_the_committed_study_has_three_seeds_both_protocols_and_every_row(committed):
+    assert committed["seeds"] == [0, 1, 2] and not committed["quick"] and committed["preset"] == "bench"
+    assert committed["methods"] == list(METHODS)
+    images = len(committed["test_scene_ids"])
+    for method in METHODS:
+        runs = committed["runs"][method]
+        assert [run["seed"] for run in runs] == ([0, 1, 2] if method in ALL_SEEDS else [0])
+        for run in runs:
+            assert ("authors" in run) == method.startswith("c2f_")
+            if "steps" in run:
+                assert len(run["errors"]["position_m"]) == images
+    init, base = committed["runs"]["c2f_init"], committed["runs"]["ms_transformer"]
+    for row, start in zip(init, base, strict=True):
+        assert row["initialised_from"] == "ms_transformer"
+        assert row["total_steps"] == start["steps"] + row["steps"] > start["steps"]
+    # the initialised row and its control train alike; the from-scratch c2f as long as MS-T
+    longer = committed["runs"]["ms_transformer_longer"]
+    assert [r["total_steps"] for r in init] == [r["total_steps"] for r in longer]
+    assert [r["steps"] for r in committed["runs"]["c2f_k4"]] == [r["steps"] for r in base]
+
+
+def test_the_committed_claims_follow_from_the_committed_errors(committed):
+    recomputed = claims_table(committed)
+    assert [row["key"] for row in recomputed] == [row["key"] for row in committed["claims"]]
+    for new, old in zip(recomputed, committed["claims"], strict=True):
+        for protocol, result in old["results"].items():
+            assert new["results"][protocol]["verdict"] == result["verdict"], (old["key"], protocol)
+            if "estimate" in result:
+                assert new["results"][protocol]["estimate"] == pytest.approx(result["estimate"], abs=1e-9)
+                assert new["results"][protocol]["image_interval"] == pytest.approx(result["image_interval"])
+
+
+def test_the_summary_averages_match_the_per_image_errors(committed):
+    scene_ids = np.asarray(committed["test_scene_ids"])
+    for method in ALL_SEEDS:
+        for run in committed["runs"][method]:
+            errors = np.asarray(run["errors"]["position_m"])
+            medians = [np.median(errors[scene_ids == s]) for s in range(len(committed["scene_names"]))]
+            assert np.mean(medians) == pytest.approx(run["average"]["median_position_m"], abs=1e-3)
+
+
+def test_the_readme_claims_table_is_generated_from_the_committed_study(committed):
+    readme = (REPO_ROOT / "README.md").read_text()
+    start = readme.index("by c2f.claims.claims_markdown -->\n") + len("by c2f.claims.claims_markdown -->\n")
+    end = readme.index("\n<!-- end of claims table -->")
+    assert readme[start:end] == claims_markdown(committed["claims"])
