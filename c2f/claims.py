@@ -96,8 +96,12 @@ class Claim:
 def claims(main_clusters: int) -> tuple[Claim, ...]:
     """The claims, their evidence read from :mod:`c2f.paper`; ``main_clusters``: the study's K of
     its "w/o init" and initialised rows."""
+    return (*_main_claims(main_clusters), *_ablation_claims(main_clusters), _scene_claim())
+
+
+def _main_claims(main_clusters: int) -> tuple[Claim, ...]:
+    """Tables II and III: c2f initialised, and from scratch, against MS-Transformer."""
     ms, c2f, scratch = "MS-Transformer", "c2f-MS-Transformer", "c2f-MS-Transformer w/o init"
-    cambridge_ms = _pair("cambridge", ms, 0, "m")
     return (
         Claim(
             "init_position",
@@ -145,6 +149,13 @@ def claims(main_clusters: int) -> tuple[Claim, ...]:
             "orientation",
             "not negative",
         ),
+    )
+
+
+def _ablation_claims(main_clusters: int) -> tuple[Claim, ...]:
+    """Table X: the number of clusters, by scene size."""
+    cambridge_ms = _pair("cambridge", "MS-Transformer", 0, "m")
+    return (
         Claim(
             "outdoor_clusters_help",
             "in large scenes a few clusters help position (K = 2 beats no clusters)",
@@ -175,16 +186,20 @@ def claims(main_clusters: int) -> tuple[Claim, ...]:
             "negative",
             scenes="indoor",
         ),
-        Claim(
-            "scene_classification",
-            f"scene classification is near perfect (here: mean per-scene accuracy above {SCENE_ACCURACY_BAR:.0%})",
-            f"text beside Table V: {paper.SCENE_CLASSIFICATION_ACCURACY_PERCENT}% on average across scenes",
-            "c2f_init",
-            None,
-            "scene_accuracy",
-            "positive",
-            threshold=SCENE_ACCURACY_BAR,
-        ),
+    )
+
+
+def _scene_claim() -> Claim:
+    """The scene-classification accuracy quoted beside Table V."""
+    return Claim(
+        "scene_classification",
+        f"scene classification is near perfect (here: mean per-scene accuracy above {SCENE_ACCURACY_BAR:.0%})",
+        f"text beside Table V: {paper.SCENE_CLASSIFICATION_ACCURACY_PERCENT}% on average across scenes",
+        "c2f_init",
+        None,
+        "scene_accuracy",
+        "positive",
+        threshold=SCENE_ACCURACY_BAR,
     )
 
 

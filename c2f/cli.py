@@ -418,13 +418,25 @@ def _add_bench(commands) -> None:
         "study",
         choices=["latency", "train", "accuracy"],
         help="latency: the paper's scalability table; train: images/s at batch 8, fp32 and bf16; "
-        "accuracy: c2f (K = 1, 2, 4, 8) vs MS-Transformer vs per-scene APRs vs image retrieval "
-        "on the synthetic bench scenes (about 45 min on 2 CPU cores; --quick: seconds)",
+        "accuracy: the paper's claims tested on the synthetic bench scenes: c2f initialised from MS-Transformer "
+        "and from scratch, K = 1, 2, 4, 8, per-scene APRs, image retrieval, both protocols (--repeats 3: "
+        "the committed study; --quick: about a minute)",
     )
     parser.add_argument(
         "--repeats", type=int, default=1, help="accuracy: seeds 0 … N-1, with the spread over seeds (default 1)"
     )
     parser.add_argument("--out", type=Path, help="JSON file for the numbers")
+    parser.add_argument(
+        "--rows",
+        type=Path,
+        help="accuracy: save each finished row in this folder and read back rows saved there with the same "
+        "settings (a study continues where it stopped, also in another session)",
+    )
+    parser.add_argument(
+        "--only-finished",
+        action="store_true",
+        help="accuracy: train nothing; evaluate only the runs finished in the cache (with --rows: save their rows)",
+    )
     parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.set_defaults(run=_bench)
@@ -437,7 +449,20 @@ def _bench(args) -> None:
         study = bench.run_latency(out=args.out, quick=args.quick, threads=args.threads, log=None)
         print(bench.format_latency(study))
     elif args.study == "accuracy":
-        study = run_accuracy(out=args.out, quick=args.quick, repeats=args.repeats, log=print)
+        study = run_accuracy(
+            out=args.out,
+            quick=args.quick,
+            repeats=args.repeats,
+            log=print,
+            rows_dir=args.rows,
+            train=not args.only_finished,
+        )
+        if study.get("partial"):
+            print(
+                f"partial study, not saved to --out: {len(study['missing'])} run(s) missing: "
+                + "; ".join(study["missing"])
+            )
+            return
         print(format_accuracy(study))
     else:
         study = bench.run_train(out=args.out, quick=args.quick, log=None)

@@ -23,11 +23,9 @@ pose's cluster), which is how the paper's c2f rows were measured. Each run keeps
 errors, so that :mod:`c2f.claims` can pair methods image by image.
 
 Seeds: the rows that the paper's main claims compare (``ALL_SEEDS``) run on every seed; the
-ablation rows K = 1, 2, 8, the per-scene APRs and retrieval (no randomness) run on the first
-seed only, to keep the three-seed study within about 100 minutes on 2 CPU cores. Each row
-records its training cost: its own steps and seconds, and the total with the run it started
-from. Transformer runs are cached (``c2f.train.ensure_trained``), so a repeated study only
-re-evaluates them.
+ablation rows K = 1, 2, 8, the per-scene APRs and retrieval run on the first seed only. Each
+row records its training cost, its own and with the run it started from. Transformer runs are
+cached (``c2f.train.ensure_trained``); finished rows can be kept in a folder (``rows_dir``).
 
 ``quick=True`` runs every row on the ``tiny`` scenes with a few training steps: the full
 study's structure in a few minutes, for tests and smoke runs, not for conclusions.
@@ -35,6 +33,7 @@ study's structure in a few minutes, for tests and smoke runs, not for conclusion
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -53,7 +52,7 @@ from c2f.errors import C2FError
 from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, pose_metrics, predict_dataset, recall_name
 from c2f.files import write_json
 from c2f.predictor import Predictor
-from c2f.train import ensure_trained, read_metrics
+from c2f.train import cached_run, ensure_trained, read_metrics
 
 #: The committed full study (seeds 0, 1, 2), which notebook 07 and the README read.
 COMMITTED_RESULTS = Path(__file__).resolve().parents[1] / "data" / "results" / "accuracy_bench.json"
@@ -136,9 +135,7 @@ def study_config(preset: str, seed: int, quick: bool, clusters: int, init_from=N
 
 def _metrics(pose, true_pose, scene, true_scene, scene_names) -> dict:
     report = pose_metrics(pose, true_pose, scene, true_scene, scene_names)
-    report.pop("position_error_m")
-    report.pop("orientation_error_deg")
-    return report
+    return {key: value for key, value in report.items() if key not in ("position_error_m", "orientation_error_deg")}
 
 
 def _datasets(data, config, scene_names):
@@ -208,15 +205,24 @@ def run_posenet(data, config, scene_names, seed: int, log=None) -> dict:
     return {"posenet": _metrics(np.concatenate(poses), np.concatenate(true_poses), scene, scene, scene_names)}
 
 
-def run_transformer(preset, seed: int, quick: bool, method: str, scene_names, base=None) -> tuple[dict, bool, Path]:
+class NotTrained(Exception):
+    """A run that the study may not train (``train=False``) is not finished in the cache."""
+
+
+def run_transformer(
+    preset, seed: int, quick: bool, method: str, scene_names, base=None, train: bool = True
+) -> tuple[dict, bool, Path]:
     """Train (or reuse from the cache) and evaluate one Transformer row; (report, cached, checkpoint).
 
     ``base``: the (report, checkpoint) of the MS-Transformer that ``ms_transformer_longer`` and
     ``c2f_init`` start from. c2f rows are evaluated under both protocols (``report["authors"]``).
+    ``train=False``: raise :class:`NotTrained` instead of training a run the cache lacks.
     """
     clusters = method_clusters(method)
     init_from = None if base is None else base[1]
     config = study_config(preset, seed, quick, clusters, init_from)
+    if not train and not cached_run(preset, seed, study_overrides(quick, clusters, init_from), data_seed=0)[3]:
+        raise NotTrained(f"{METHOD_LABELS[method]}, seed {seed}")
     messages = []
     checkpoint_path = ensure_trained(
         preset,
@@ -292,7 +298,7 @@ def scene_extents(labels) -> dict:
     return extents
 
 
-def _study_jobs(methods, preset, seed, first_seed, quick, data, scene_names, retrieval, log):
+def _study_jobs(methods, preset, seed, first_seed, quick, data, scene_names, retrieval, log, train=True):
     """(row names, job) of one seed, in order: retrieval, PoseNet, MS-Transformer, the rows that
     start from it, the ablation; a job returns (reports by row, cached)."""
     config = study_config(preset, seed, quick, 0)
@@ -315,13 +321,19 @@ def _study_jobs(methods, preset, seed, first_seed, quick, data, scene_names, ret
         def job():
             starts_from_base = method in ("ms_transformer_longer", "c2f_init")
             if method == "ms_transformer" or (starts_from_base and not base):
-                report, cached, checkpoint = run_transformer(preset, seed, quick, "ms_transformer", scene_names)
+                try:
+                    report, cached, checkpoint = run_transformer(
+                        preset, seed, quick, "ms_transformer", scene_names, train=train
+                    )
+                except NotTrained as reason:
+                    if method == "ms_transformer":
+                        raise
+                    raise NotTrained(f"{METHOD_LABELS[method]}, seed {seed} (it starts from {reason})") from None
                 base["ms_transformer"] = (report, checkpoint)
                 if method == "ms_transformer":
                     return {method: report}, cached
-            report, cached, _ = run_transformer(
-                preset, seed, quick, method, scene_names, base=base["ms_transformer"] if starts_from_base else None
-            )
+            start = base["ms_transformer"] if starts_from_base else None
+            report, cached, _ = run_transformer(preset, seed, quick, method, scene_names, base=start, train=train)
             return {method: report}, cached
 
         return job
@@ -331,9 +343,58 @@ def _study_jobs(methods, preset, seed, first_seed, quick, data, scene_names, ret
     return jobs
 
 
-def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, methods=METHODS, log=print) -> dict:
+def _run_jobs(jobs, methods, runs: dict, seed: int, saved_as, log) -> list[str]:
+    """Run one seed's jobs into ``runs`` (rows saved before are read back, new ones saved, where
+    ``saved_as(name)`` gives a rows folder); the runs that were not trained."""
+    missing = []
+    for names, job in jobs:
+        names = [name for name in names if name in methods]
+        places = [saved_as(name) for name in names]
+        saved = [read_saved_row(rows_dir, name, seed, key) for name, (rows_dir, key) in zip(names, places, strict=True)]
+        if places[0][0] is not None and all(row is not None for row in saved):
+            for name, row in zip(names, saved, strict=True):
+                runs[name].append(row)
+            if log:
+                log(f"seed {seed} {', '.join(METHOD_LABELS[n] for n in names)}: saved row(s) read back")
+            continue
+        began = time.perf_counter()
+        try:
+            reports, cached = job()
+        except NotTrained as reason:
+            missing.append(str(reason))
+            if log:
+                log(f"not in the cache and not trained: {reason}")
+            continue
+        wall = time.perf_counter() - began
+        for name, (rows_dir, key) in zip(names, places, strict=True):
+            row = {"seed": int(seed), "wall_s": wall, "cached": bool(cached), **json.loads(json.dumps(reports[name]))}
+            if "train_s" not in row:  # retrieval and PoseNet: what computing them took (once)
+                row["train_s"] = runs[name][0]["train_s"] if cached else wall
+                row["total_train_s"] = row["train_s"]
+            runs[name].append(row)
+            if rows_dir is not None:
+                save_row(rows_dir, name, seed, key, row)
+        if log:
+            average = reports[names[0]]["average"]
+            log(
+                f"seed {seed} {', '.join(METHOD_LABELS[n] for n in names)}: {wall:.0f} s"
+                f"{' (cached run)' if cached else ''}; average {average['median_position_m']:.3f} m / "
+                f"{average['median_orientation_deg']:.2f}°"
+            )
+    return missing
+
+
+def accuracy_study(
+    preset: str = "bench", seeds=(0,), quick: bool = False, methods=METHODS, log=print, rows_dir=None, train=True
+) -> dict:
     """Every method of ``methods`` (the rows outside ``ALL_SEEDS`` on the first seed only); see
-    the module docstring. JSON-serialisable, and the claims table included."""
+    the module docstring. JSON-serialisable, and the claims table included.
+
+    ``rows_dir``: each finished row is saved there (a JSON file a row and seed, with a fingerprint
+    of its settings), and a row saved with the same settings is read back instead of recomputed,
+    so a study too long for one sitting continues where it stopped. ``train=False``: rows whose
+    runs the cache lacks are left out (the result is ``partial``: no summary, no claims).
+    """
 
     unknown = sorted(set(methods) - set(METHODS))
     if unknown:
@@ -346,31 +407,17 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
     test_labels = read_labels(data / "test.csv")
     scene_names = train_labels.scene_names
     runs = {method: [] for method in methods}
-    retrieval = {}
+    retrieval, missing = {}, []
     for seed in seeds:
-        for names, job in _study_jobs(methods, preset, seed, seeds[0], quick, data, scene_names, retrieval, log):
-            names = [name for name in names if name in methods]
-            began = time.perf_counter()
-            reports, cached = job()
-            wall = time.perf_counter() - began
-            for name in names:
-                row = {
-                    "seed": int(seed),
-                    "wall_s": wall,
-                    "cached": bool(cached),
-                    **json.loads(json.dumps(reports[name])),
-                }
-                if "train_s" not in row:  # retrieval and PoseNet: what computing them took (once)
-                    row["train_s"] = runs[name][0]["train_s"] if cached else wall
-                    row["total_train_s"] = row["train_s"]
-                runs[name].append(row)
-            if log:
-                average = reports[names[0]]["average"]
-                log(
-                    f"seed {seed} {', '.join(METHOD_LABELS[n] for n in names)}: {wall:.0f} s"
-                    f"{' (cached run)' if cached else ''}; average {average['median_position_m']:.3f} m / "
-                    f"{average['median_orientation_deg']:.2f}°"
-                )
+        jobs = _study_jobs(methods, preset, seed, seeds[0], quick, data, scene_names, retrieval, log, train)
+        missing += _run_jobs(
+            jobs,
+            methods,
+            runs,
+            seed,
+            lambda name, seed=seed: (rows_dir, row_fingerprint(preset, seed, quick, name)),
+            log,
+        )
     study = {
         "preset": preset,
         "quick": bool(quick),
@@ -383,13 +430,37 @@ def accuracy_study(preset: str = "bench", seeds=(0,), quick: bool = False, metho
         "fine_tune": list(QUICK_FINE_TUNE if quick else FINE_TUNE),
         "main_clusters": MAIN_CLUSTERS,
         "runs": runs,
-        "summary": {m: summarise(runs[m], scene_names) for m in methods},
         "machine": machine_info({}),
     }
+    if missing:
+        return {**study, "partial": True, "missing": missing, "wall_s": time.perf_counter() - start}
+    study["summary"] = {m: summarise(runs[m], scene_names) for m in methods}
     study["scaling"] = scaling_check(config, quick=quick)
     study["claims"] = claims_table(study)
     study["wall_s"] = time.perf_counter() - start
     return study
+
+
+def row_fingerprint(preset: str, seed: int, quick: bool, method: str) -> str:
+    """A hash of the settings a row is computed with (init rows: the MS-Transformer they start
+    from named by seed, not by its cache path, which differs between machines)."""
+    clusters = method_clusters(method) if method.startswith(("ms_transformer", "c2f_")) else 0
+    init = f"ms_transformer-seed{seed}" if method in ("ms_transformer_longer", "c2f_init") else None
+    settings = {"method": method, "config": study_config(preset, seed, quick, clusters, init).to_dict()}
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def read_saved_row(rows_dir, method: str, seed: int, fingerprint: str) -> dict | None:
+    """The row saved in ``rows_dir`` for ``method`` and ``seed`` with these settings, else None."""
+    path = None if rows_dir is None else Path(rows_dir) / f"{method}-seed{seed}.json"
+    if path is None or not path.is_file():
+        return None
+    saved = json.loads(path.read_text())
+    return saved["row"] if saved.get("fingerprint") == fingerprint else None
+
+
+def save_row(rows_dir, method: str, seed: int, fingerprint: str, row: dict) -> None:
+    write_json(Path(rows_dir) / f"{method}-seed{seed}.json", {"fingerprint": fingerprint, "row": row}, indent=None)
 
 
 def _spread(values) -> dict:
@@ -514,12 +585,15 @@ def format_accuracy(study: dict) -> str:
     return "\n".join(lines) + "\n\n" + format_claims(study["claims"])
 
 
-def run_accuracy(out=None, quick: bool = False, repeats: int = 1, preset: str = "bench", log=print) -> dict:
-    """``bench accuracy``: the study for seeds 0 … repeats-1, printed and saved as JSON to ``out``."""
+def run_accuracy(
+    out=None, quick: bool = False, repeats: int = 1, preset: str = "bench", log=print, rows_dir=None, train=True
+) -> dict:
+    """``bench accuracy``: the study for seeds 0 … repeats-1, printed and saved as JSON to ``out``
+    (a partial study, ``train=False`` with runs missing, is not saved there: its rows are in
+    ``rows_dir``)."""
     if repeats < 1:
         raise C2FError(f"--repeats must be at least 1, got {repeats}")
-    study = accuracy_study(preset, seeds=tuple(range(repeats)), quick=quick, log=log)
-    if out is not None:
-        path = Path(out)
-        write_json(path, study)
+    study = accuracy_study(preset, seeds=tuple(range(repeats)), quick=quick, log=log, rows_dir=rows_dir, train=train)
+    if out is not None and not study.get("partial"):
+        write_json(Path(out), study)
     return study

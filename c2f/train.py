@@ -518,6 +518,24 @@ def read_metrics(run_dir) -> list[dict]:
 # ---------------------------------------------------------------------------------------------- the cache
 
 
+def cached_run(preset: str, seed: int = 0, overrides: list[str] | tuple = (), cache_root=None, data_seed=None):
+    """(config, rendered data folder, run folder, finished) of the cached run that
+    :func:`ensure_trained` would train or reuse; ``finished``: its ``last.pt`` has every step."""
+    config = apply_overrides(load_preset(preset), [f"seed={seed}", *overrides])
+    if not config.synthetic:
+        raise C2FError(f"preset '{preset}' names no synthetic data set; train it with `python -m c2f train`")
+    data_seed = seed if data_seed is None else int(data_seed)
+    data = ensure_rendered(config.synthetic, seed=data_seed, cache_root=cache_root)
+    key = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:10]
+    data_part = "" if data_seed == seed else f"-data{data_seed}"
+    run = data.parent / "runs" / f"{preset}{data_part}-seed{seed}-{key}"
+    finished = False
+    if (run / "last.pt").is_file():
+        state = read_checkpoint(run / "last.pt")["resume"]
+        finished = state["epoch"] >= config.epochs or bool(config.max_steps and state["step"] >= config.max_steps)
+    return config, data, run, finished
+
+
 def ensure_trained(
     preset: str = "tiny",
     seed: int = 0,
@@ -530,24 +548,15 @@ def ensure_trained(
 
     Notebooks call this so each one stands on its own: the first to need a model trains it (a
     few minutes for ``tiny``), the others load it. Runs are cached beside the rendered data,
-    keyed by preset, seed and a hash of the settings; an unfinished run is resumed.
-    ``data_seed``: the seed of the rendered data (None: ``seed``), so repeated runs with other
-    training seeds can share one data set.
+    keyed by preset, seed and a hash of the settings (:func:`cached_run`); an unfinished run is
+    resumed. ``data_seed``: the seed of the rendered data (None: ``seed``), so repeated runs with
+    other training seeds can share one data set.
     """
     log = log or (lambda *_: None)
-    config = apply_overrides(load_preset(preset), [f"seed={seed}", *overrides])
-    if not config.synthetic:
-        raise C2FError(f"preset '{preset}' names no synthetic data set; train it with `python -m c2f train`")
-    data_seed = seed if data_seed is None else int(data_seed)
-    data = ensure_rendered(config.synthetic, seed=data_seed, cache_root=cache_root)
-    key = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:10]
-    data_part = "" if data_seed == seed else f"-data{data_seed}"
-    run = data.parent / "runs" / f"{preset}{data_part}-seed{seed}-{key}"
-    last = run / "last.pt"
-    if last.is_file():
-        state = read_checkpoint(last)["resume"]
-        if state["epoch"] >= config.epochs or (config.max_steps and state["step"] >= config.max_steps):
-            return last
+    config, data, run, finished = cached_run(preset, seed, overrides, cache_root, data_seed)
+    if finished:
+        return run / "last.pt"
+    if (run / "last.pt").is_file():
         log(f"resuming the unfinished cached run {run.name}")
         return train(config, data, data / "train.csv", run, resume=True, log=log)
     log(f"training {preset} (seed {seed}) into the cache: {run.name}")

@@ -25,6 +25,7 @@ from c2f.model import model_from_checkpoint
 from c2f.study import (
     ALL_SEEDS,
     MAIN_CLUSTERS,
+    METHOD_LABELS,
     METHODS,
     format_accuracy,
     run_accuracy,
@@ -291,3 +292,38 @@ def test_bench_accuracy_rejects_a_bad_repeat_count():
         timeout=120,
     )
     assert result.returncode == 2 and "--repeats must be at least 1" in result.stderr
+
+
+def test_saved_rows_are_read_back_instead_of_recomputed(tmp_path, monkeypatch):
+    import c2f.study as study_module
+
+    rows = tmp_path / "rows"
+    first = study_module.accuracy_study(quick=True, seeds=(0,), log=None, rows_dir=rows)
+    assert sorted(p.stem for p in rows.glob("*.json")) == sorted(f"{m}-seed0" for m in METHODS)
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("a saved row was recomputed")
+
+    monkeypatch.setattr(study_module, "run_transformer", must_not_run)
+    monkeypatch.setattr(study_module, "run_posenet", must_not_run)
+    monkeypatch.setattr(study_module, "run_retrieval", must_not_run)
+    again = study_module.accuracy_study(quick=True, seeds=(0,), log=None, rows_dir=rows, train=False)
+    assert again["runs"] == json.loads(json.dumps(first["runs"]))
+    measured = [row["results"] for row in first["claims"] if row["key"] != "scaling"]  # timings are re-measured
+    assert [row["results"] for row in again["claims"] if row["key"] != "scaling"] == measured
+    # a row saved under other settings is not taken for this one
+    path = rows / "c2f_init-seed0.json"
+    saved = json.loads(path.read_text())
+    path.write_text(json.dumps({**saved, "fingerprint": "0" * 16}))
+    with pytest.raises(AssertionError, match="recomputed"):
+        study_module.accuracy_study(quick=True, seeds=(0,), log=None, rows_dir=rows, train=False)
+
+
+def test_without_training_missing_runs_make_a_partial_study(tmp_path, monkeypatch):
+    import c2f.study as study_module
+
+    monkeypatch.setattr(study_module, "cached_run", lambda *args, **kwargs: (None, None, None, False))
+    methods = ("ms_transformer", "c2f_init")
+    partial = study_module.accuracy_study(quick=True, seeds=(0,), methods=methods, log=None, train=False)
+    assert partial["partial"] is True and "summary" not in partial and "claims" not in partial
+    assert [m.split(",")[0] for m in partial["missing"]] == [METHOD_LABELS[m] for m in methods]
