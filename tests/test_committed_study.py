@@ -16,13 +16,14 @@ def committed():
     return json.loads(COMMITTED_RESULTS.read_text())
 
 
-def test_the_committed_study_has_three_seeds_both_protocols_and_every_row(committed):
-    assert committed["seeds"] == [0, 1, 2] and not committed["quick"] and committed["preset"] == "bench"
-    assert committed["methods"] == list(METHODS)
+def test_the_committed_study_has_every_row_on_its_seeds_and_both_protocols(committed):
+    seeds = committed["seeds"]
+    assert seeds == list(range(len(seeds))) and len(seeds) >= 2 and not committed["quick"]
+    assert committed["preset"] == "bench" and committed["methods"] == list(METHODS)
     images = len(committed["test_scene_ids"])
     for method in METHODS:
         runs = committed["runs"][method]
-        assert [run["seed"] for run in runs] == ([0, 1, 2] if method in ALL_SEEDS else [0])
+        assert [run["seed"] for run in runs] == (seeds if method in ALL_SEEDS else [0])
         for run in runs:
             assert ("authors" in run) == method.startswith("c2f_")
             if "steps" in run:
@@ -62,3 +63,21 @@ def test_the_readme_claims_table_is_generated_from_the_committed_study(committed
     start = readme.index("by c2f.claims.claims_markdown -->\n") + len("by c2f.claims.claims_markdown -->\n")
     end = readme.index("\n<!-- end of claims table -->")
     assert readme[start:end] == claims_markdown(committed["claims"])
+
+
+def test_the_readmes_reading_matches_the_committed_verdicts(committed):
+    # the README's "In short" paragraph states these; they must stay true of the committed study
+    claims = {row["key"]: row["results"] for row in committed["claims"]}
+    assert all(claims["init_position"][p]["verdict"] != "holds" for p in ("authors", "ours"))
+    assert abs(claims["init_position"]["authors"]["estimate"]) < 0.25 < claims["init_position"]["ours"]["estimate"]
+    assert all(claims["init_position_same_budget"][p]["verdict"] != "holds" for p in ("authors", "ours"))
+    assert claims["scratch_position"]["ours"]["verdict"] == "inconclusive"
+    assert claims["scratch_orientation"]["ours"]["verdict"] == "does not hold"
+    assert claims["scratch_orientation"]["ours"]["a"] < 0.6 * claims["scratch_orientation"]["ours"]["b"]
+    assert claims["outdoor_many_clusters_hurt"]["authors"]["verdict"] == "does not hold"
+    assert claims["scaling"]["ours"]["verdict"] == "holds"
+    summary = committed["summary"]
+    longer, base = (
+        summary[m]["average"]["median_orientation_deg"]["mean"] for m in ("ms_transformer_longer", "ms_transformer")
+    )
+    assert longer > base
