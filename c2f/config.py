@@ -13,6 +13,7 @@ set, and ``heads`` is a real setting (their ``nheads`` is never read, so their m
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field, fields
@@ -21,6 +22,8 @@ from pathlib import Path
 from c2f.errors import C2FError, at
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
+# Fields that describe a recipe in words and change nothing in what it trains.
+PROSE_FIELDS = ("description", "reproduces")
 
 
 @dataclass
@@ -184,6 +187,13 @@ class TrainConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def settings_key(self) -> str:
+        """A hash of what changes a training run (every field but the prose ones, ``PROSE_FIELDS``):
+        the cache of trained runs and the study's saved rows are keyed by it, so that mending a
+        preset's description retrains nothing."""
+        settings = {name: value for name, value in self.to_dict().items() if name not in PROSE_FIELDS}
+        return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
 
     @classmethod
     def from_dict(cls, values, source: str = "config") -> TrainConfig:

@@ -446,7 +446,7 @@ def row_fingerprint(preset: str, seed: int, quick: bool, method: str) -> str:
     from named by seed, not by its cache path, which differs between machines)."""
     clusters = method_clusters(method) if method.startswith(("ms_transformer", "c2f_")) else 0
     init = f"ms_transformer-seed{seed}" if method in ("ms_transformer_longer", "c2f_init") else None
-    settings = {"method": method, "config": study_config(preset, seed, quick, clusters, init).to_dict()}
+    settings = {"method": method, "config": study_config(preset, seed, quick, clusters, init).settings_key()}
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -526,7 +525,7 @@ def cached_run(preset: str, seed: int = 0, overrides: list[str] | tuple = (), ca
         raise C2FError(f"preset '{preset}' names no synthetic data set; train it with `python -m c2f train`")
     data_seed = seed if data_seed is None else int(data_seed)
     data = ensure_rendered(config.synthetic, seed=data_seed, cache_root=cache_root)
-    key = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:10]
+    key = config.settings_key()[:10]
     data_part = "" if data_seed == seed else f"-data{data_seed}"
     run = data.parent / "runs" / f"{preset}{data_part}-seed{seed}-{key}"
     finished = False

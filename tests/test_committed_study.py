@@ -66,18 +66,45 @@ def test_the_readme_claims_table_is_generated_from_the_committed_study(committed
 
 
 def test_the_readmes_reading_matches_the_committed_verdicts(committed):
-    # the README's "In short" paragraph states these; they must stay true of the committed study
+    # the README's "In short" paragraph and the study's description state these; they must stay
+    # true of the committed study
+    assert committed["seeds"] == [0, 1, 2]
     claims = {row["key"]: row["results"] for row in committed["claims"]}
-    assert all(claims["init_position"][p]["verdict"] != "holds" for p in ("authors", "ours"))
+    assert claims["init_position"]["authors"]["verdict"] == "inconclusive"
+    assert claims["init_position"]["ours"]["verdict"] == "does not hold"
     assert abs(claims["init_position"]["authors"]["estimate"]) < 0.25 < claims["init_position"]["ours"]["estimate"]
     assert all(claims["init_position_same_budget"][p]["verdict"] != "holds" for p in ("authors", "ours"))
+    assert claims["init_orientation"]["authors"]["verdict"] == "does not hold"  # better under the oracle
+    assert claims["init_orientation"]["ours"]["verdict"] != "does not hold"  # not image only
+    init = committed["runs"]["c2f_init"]
+    image_only = [run["average"]["median_orientation_deg"] for run in init]
+    oracle = [run["authors"]["average"]["median_orientation_deg"] for run in init]
+    assert (round(min(image_only)), round(max(image_only))) == (29, 58)
+    assert 13 < min(oracle) and max(oracle) < 15
     assert claims["scratch_position"]["ours"]["verdict"] == "inconclusive"
     assert claims["scratch_orientation"]["ours"]["verdict"] == "does not hold"
-    assert claims["scratch_orientation"]["ours"]["a"] < 0.6 * claims["scratch_orientation"]["ours"]["b"]
-    assert claims["outdoor_many_clusters_hurt"]["authors"]["verdict"] == "does not hold"
-    assert claims["scaling"]["ours"]["verdict"] == "holds"
+    assert claims["scratch_orientation"]["ours"]["a"] < 0.5 * claims["scratch_orientation"]["ours"]["b"]
     summary = committed["summary"]
+    scene_orientation = {
+        m: {n: cell["median_orientation_deg"]["mean"] for n, cell in summary[m]["scenes"].items()}
+        for m in ("c2f_k4", "ms_transformer")
+    }
+    c2f_k4, ms_transformer = scene_orientation["c2f_k4"], scene_orientation["ms_transformer"]
+    assert all(c2f_k4[n] < ms_transformer[n] for n in committed["scene_names"])
+    assert claims["outdoor_many_clusters_hurt"]["authors"]["verdict"] == "does not hold"
+    assert claims["indoor_one_cluster_best"]["authors"]["verdict"] == "does not hold"
+    assert claims["scaling"]["ours"]["verdict"] == "holds"
     longer, base = (
         summary[m]["average"]["median_orientation_deg"]["mean"] for m in ("ms_transformer_longer", "ms_transformer")
     )
     assert longer > base
+
+
+def test_the_readmes_training_times_are_the_committed_ones(committed):
+    readme = (REPO_ROOT / "README.md").read_text()
+    # retrieval's two rows share one computation, counted once
+    rows = [run for method, runs in committed["runs"].items() if method != "retrieval_interpolated" for run in runs]
+    hours = sum(run["train_s"] for run in rows) / 3600
+    assert f"({hours:.1f} hours of training-run time" in readme
+    minutes = committed["runs"]["ms_transformer"][2]["train_s"] / 60
+    assert f"an idle machine, took {minutes:.1f} minutes" in readme

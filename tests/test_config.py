@@ -71,3 +71,11 @@ def test_overrides_reach_typed_settings_and_unknown_names_are_errors():
 def test_settings_that_cannot_drive_a_run_are_clear_errors(assignment, field):
     with pytest.raises(C2FError, match=f"field '{field}'"):
         apply_overrides(load_preset("7scenes"), [assignment])
+
+
+def test_the_settings_key_ignores_prose_and_follows_every_other_setting():
+    config = load_preset("bench")
+    key = config.settings_key()
+    assert apply_overrides(config, ["description=mended wording", "reproduces=a row"]).settings_key() == key
+    for change in ("lr=0.001", "seed=1", "model.position_clusters=2", "epochs=11"):
+        assert apply_overrides(config, [change]).settings_key() != key, change
