@@ -34,7 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from c2f.config import ModelConfig, TrainConfig, load_preset
 from c2f.evaluate import pose_errors
 from c2f.files import write_json
-from c2f.inference import prepare_for_inference
+from c2f.inference import bf16_supported, prepare_for_inference
 from c2f.loss import C2FLoss
 from c2f.model import C2FMSTransformer
 from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer
@@ -62,36 +62,9 @@ LATENCY_ROW_FIELDS = (
 PRESET_SCENES = {"tiny": 4, "7scenes": 7, "cambridge": 4, "all": 11, "bench": 7}
 
 
-def bf16_supported(device="cpu") -> bool:
-    """Whether ``device`` has native bfloat16 matrix arithmetic (so bf16 autocast can pay off).
-
-    On a CPU that means AVX512-BF16 or AMX-BF16 instructions: without them oneDNN emulates bf16
-    through fp32 and autocast only adds conversions. On CUDA, ``torch.cuda.is_bf16_supported``.
-    """
-    device = torch.device(device)
-    if device.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    if device.type != "cpu":
-        return False
-    capability = torch.backends.cpu.get_cpu_capability()
-    if "AMX" in capability.upper():
-        return True
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
-
-
 def pose_difference(model, images, dtype=torch.bfloat16) -> dict:
-    """How far the pose of ``prepare_for_inference(model, dtype)`` moves from the fp32 model's.
-
-    Returns ``max_position_m``, ``median_position_m``, ``max_orientation_deg``,
-    ``median_orientation_deg`` over ``images`` (quaternions normalised first: the model's are not
-    unit length), ``selection_changes`` (images whose arg-max scene or cluster differs: such an
-    image jumps to another centroid, as it would in deployment) and the same four statistics
-    over the images whose selection did not change (``*_unchanged``; NaN-free: 0 when none).
-    """
+    """How far the pose of ``prepare_for_inference(model, dtype)`` moves from the fp32 model's
+    (:func:`output_difference`)."""
     was_training = model.training
     model.eval()
     try:
@@ -100,11 +73,24 @@ def pose_difference(model, images, dtype=torch.bfloat16) -> dict:
             reduced = prepare_for_inference(model, dtype)(images)
     finally:
         model.train(was_training)
-    expected, got = reference["pose"].double().cpu().numpy(), reduced["pose"].double().cpu().numpy()
+    return output_difference(reference, reduced)
+
+
+def output_difference(reference: dict, other: dict) -> dict:
+    """How far ``other``'s outputs move from ``reference``'s (two outputs dicts of the same images).
+
+    Returns ``max_position_m``, ``median_position_m``, ``max_orientation_deg``,
+    ``median_orientation_deg`` (quaternions normalised first: the model's are not unit length),
+    ``selection_changes`` (images whose arg-max scene or cluster differs: such an image jumps to
+    another centroid, as it would in deployment) and the same four statistics over the images
+    whose selection did not change (``*_unchanged``; NaN-free: 0 when none).
+    """
+    expected, got = reference["pose"].double().cpu().numpy(), other["pose"].double().cpu().numpy()
     position, orientation = pose_errors(got, expected)
     changed = np.zeros(len(position), dtype=bool)
     for name in ("scene", "position_cluster", "orientation_cluster"):
-        changed |= (reference[name] != reduced[name]).cpu().numpy()
+        if name in reference and name in other and reference[name].numel():
+            changed |= (reference[name].cpu() != other[name].cpu()).numpy()
     result = {"images": int(len(position)), "selection_changes": int(changed.sum())}
     for suffix, keep in (("", np.ones_like(changed)), ("_unchanged", ~changed)):
         for name, values in (("position_m", position), ("orientation_deg", orientation)):
@@ -231,8 +217,9 @@ def latency_study(
     }
 
 
-def _latency_row(layers, scenes, backbone, images, rates, bf16, repeats, warmup) -> dict:
-    """One row of :func:`latency_study`: the paper's model with ``layers`` layers per stack."""
+def paper_model(layers: int, scenes: int, backbone: str = "efficientnet-b0") -> C2FMSTransformer:
+    """The paper's model with ``layers`` layers in every encoder and decoder, for ``scenes`` scenes
+    (random weights, eval mode; Kx = 1, Kq = 2 clusters, as in Table X's first row)."""
     config = ModelConfig(
         num_scenes=scenes,
         position_clusters=1,
@@ -243,7 +230,12 @@ def _latency_row(layers, scenes, backbone, images, rates, bf16, repeats, warmup)
         orientation_decoder_layers=layers,
         backbone=backbone,
     )
-    model = C2FMSTransformer(config).eval()
+    return C2FMSTransformer(config).eval()
+
+
+def _latency_row(layers, scenes, backbone, images, rates, bf16, repeats, warmup) -> dict:
+    """One row of :func:`latency_study`: the paper's model with ``layers`` layers per stack."""
+    model = paper_model(layers, scenes, backbone)
     parameters, megabytes = model_size(model)
     flops = forward_flops(model, images)
     eager_seconds = median_forward_seconds(model, images, repeats=repeats, warmup=warmup)

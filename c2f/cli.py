@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from c2f import bench
+from c2f.bench_runtimes import QUICK_RUNTIMES, format_runtimes, reference_set, runtime_study
 from c2f.checkpoint import load_file
 from c2f.clustering import fit_centroids, quantisation_error
 from c2f.config import apply_overrides, load_preset
@@ -32,32 +33,57 @@ from c2f.data.sevenscenes import prepare_7scenes
 from c2f.data.synthetic import render_dataset
 from c2f.demo import run_demo
 from c2f.errors import C2FError
-from c2f.evaluate import evaluate_checkpoint, format_report, predict_images
+from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, predict_images
 from c2f.export import check_onnx, export_onnx
+from c2f.files import write_json
 from c2f.official import convert_official, load_official
 from c2f.predictor import Predictor
+from c2f.runtime import PRECISIONS, RUNTIMES, export_openvino
 from c2f.study import format_accuracy, run_accuracy
 from c2f.train import train
 
 # ---------------------------------------------------------------------- shared options
 
+# export: the largest pose difference (m or quaternion units) onnxruntime may show against PyTorch
+EXPORT_TOLERANCE_M = 1e-3
+
 
 def _add_inference_options(parser) -> None:
     parser.add_argument(
-        "--fast", action="store_true", help="fold BatchNorm and use channels-last memory (same results up to ~1e-6)"
+        "--runtime",
+        choices=RUNTIMES,
+        help="run the model compiled for this runtime (c2f.runtime; default: the PyTorch model as loaded)",
     )
     parser.add_argument(
-        "--bf16",
-        action="store_true",
-        help="as --fast, with the Transformers in bf16 (for CPUs with AMX/AVX512-BF16 and GPUs)",
+        "--precision",
+        choices=PRECISIONS,
+        default="fp32",
+        help="with --runtime: fp32 (default), bf16 (native bf16 CPUs and GPUs) or int8 (openvino, NNCF; "
+        "needs --calibration)",
     )
+    parser.add_argument(
+        "--calibration",
+        type=Path,
+        help="int8: a labels CSV whose train rows calibrate the quantiser (image paths relative to --data, "
+        "or to the CSV's folder for predict)",
+    )
+    parser.add_argument("--fast", action="store_true", help="shorthand for --runtime torch (BatchNorm folded)")
+    parser.add_argument("--bf16", action="store_true", help="shorthand for --runtime torch --precision bf16")
 
 
-def _inference_dtype(args):
-    """--fast / --bf16: the model prepared by c2f.inference in fp32 / bf16; neither: as loaded."""
-    if args.bf16:
-        return torch.bfloat16
-    return torch.float32 if args.fast else None
+def _inference_model(args, data_root=None) -> dict:
+    """The model options of evaluate / predict (c2f.evaluate.load_predictor's keywords)."""
+    runtime, precision = args.runtime, args.precision
+    if args.fast or args.bf16:
+        if runtime not in (None, "torch") or (args.bf16 and precision not in ("fp32", "bf16")):
+            raise C2FError("--fast and --bf16 are shorthands for --runtime torch; give one or the other")
+        runtime, precision = "torch", "bf16" if args.bf16 else precision
+    calibration = None
+    if args.calibration is not None:
+        calibration = (data_root or args.calibration.parent, args.calibration)
+    elif runtime is not None and precision == "int8":
+        raise C2FError("--precision int8 needs --calibration TRAIN.csv (training images to calibrate on)")
+    return {"runtime": runtime, "precision": precision, "calibration": calibration}
 
 
 def _add_outlier_option(parser) -> None:
@@ -340,8 +366,8 @@ def _evaluate(args) -> None:
         batch_size=args.batch_size,
         split=args.split,
         progress=not args.no_progress,
-        dtype=_inference_dtype(args),
         protocol=args.protocol,
+        **_inference_model(args, args.data),
     )
     print(format_report(report))
     if args.out:
@@ -361,19 +387,28 @@ def _add_predict(commands) -> None:
 
 
 def _predict(args) -> None:
-    for result in predict_images(args.checkpoint, args.images, dtype=_inference_dtype(args)):
+    for result in predict_images(args.checkpoint, args.images, **_inference_model(args)):
         print(json.dumps(result))
 
 
 def _add_export(commands) -> None:
     export = commands.add_parser(
         "export",
-        help="export a checkpoint to ONNX and check it with onnxruntime",
+        help="export a checkpoint to ONNX (and OpenVINO IR) and check it against PyTorch",
         description="Export the inference model (pose, scene, log-probabilities) to ONNX "
-        "with a dynamic batch size and compare onnxruntime with PyTorch.",
+        "with a dynamic batch size and compare onnxruntime with PyTorch (an error beyond "
+        f"{EXPORT_TOLERANCE_M:g} m); --openvino also writes the OpenVINO IR (fp32, or int8 with --calibration).",
     )
     export.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
     export.add_argument("--onnx", required=True, type=Path, help="ONNX file to write")
+    export.add_argument("--openvino", type=Path, metavar="DIR", help="also write the OpenVINO IR (model.xml/.bin) here")
+    export.add_argument(
+        "--calibration",
+        type=Path,
+        help="with --openvino: quantise to int8 with NNCF on this labels CSV's train rows (paths relative to "
+        "the CSV's folder, or to --data)",
+    )
+    export.add_argument("--data", type=Path, help="data root of --calibration's image paths")
     export.add_argument("--image-size", type=int, help="square input side (default: the checkpoint's crop)")
     export.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
     export.set_defaults(run=_export)
@@ -384,7 +419,20 @@ def _export(args) -> None:
     path = export_onnx(predictor, args.onnx, image_size=args.image_size, opset=args.opset)
     size = args.image_size or predictor.transform.crop
     difference = check_onnx(predictor.model, path, torch.randn(2, 3, size, size))
+    if not difference <= EXPORT_TOLERANCE_M:
+        raise C2FError(
+            f"{path}: onnxruntime's pose differs from PyTorch's by {difference:.2e} (tolerance "
+            f"{EXPORT_TOLERANCE_M:g}): the exported graph does not compute the model"
+        )
     print(f"wrote {path}; onnxruntime vs PyTorch on random images: max pose difference {difference:.2e}")
+    if args.calibration is not None and args.openvino is None:
+        raise C2FError("--calibration quantises the OpenVINO IR: give --openvino DIR too")
+    if args.openvino is not None:
+        calibration = None
+        if args.calibration is not None:
+            calibration = calibration_set(predictor, args.data or args.calibration.parent, args.calibration)
+        xml = export_openvino(path, args.openvino, calibration)
+        print(f"wrote {xml} ({'int8, NNCF' if calibration is not None else 'fp32'})")
 
 
 # ---------------------------------------------------------------------- demo and benchmarks
@@ -439,6 +487,12 @@ def _add_bench(commands) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    parser.add_argument(
+        "--runtime", choices=RUNTIMES, help="latency: time only this runtime in the runtimes table (default: all)"
+    )
+    parser.add_argument(
+        "--precision", choices=PRECISIONS, help="latency: time only this precision in the runtimes table (default: all)"
+    )
     parser.set_defaults(run=_bench)
 
 
@@ -446,8 +500,19 @@ def _bench(args) -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.study == "latency":
-        study = bench.run_latency(out=args.out, quick=args.quick, threads=args.threads, log=None)
+        study = bench.run_latency(quick=args.quick, threads=args.threads, log=None)
         print(bench.format_latency(study))
+        study["runtimes"] = runtime_study(
+            reference_set(log=print),
+            runtimes=[args.runtime] if args.runtime else RUNTIMES,
+            precisions=[args.precision] if args.precision else PRECISIONS,
+            threads=args.threads,
+            log=None,
+            **(QUICK_RUNTIMES if args.quick else {}),
+        )
+        print(format_runtimes(study["runtimes"]))
+        if args.out:
+            write_json(args.out, study, indent=2)
     elif args.study == "accuracy":
         study = run_accuracy(
             out=args.out,

@@ -34,7 +34,9 @@ from c2f.errors import C2FError
 from c2f.files import write_json
 from c2f.geometry import orientation_error_deg, position_error
 from c2f.predictor import Predictor, unit_quaternion_pose
+from c2f.runtime import calibration_images, compile_model
 
+TORCH_DTYPE_NAMES = {"fp32": "float32", "bf16": "bfloat16"}
 RECALL_THRESHOLDS = ((0.05, 5.0), (0.10, 10.0), (0.25, 2.0), (0.50, 5.0), (5.0, 10.0))
 
 
@@ -124,7 +126,8 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
             "targets=c2f.clustering.cluster_targets(rows, model centroids)"
         )
     model.eval()
-    device = next(model.parameters()).device
+    # a compiled model (c2f.runtime) names its device; a module's is its parameters'
+    device = getattr(model, "device", None) or next(model.parameters()).device
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
     if progress:
         loader = tqdm(loader, desc="evaluate", unit="batch", dynamic_ncols=True, mininterval=0.5)
@@ -214,6 +217,9 @@ def evaluate_checkpoint(
     progress: bool = True,
     dtype=None,
     protocol: str = "ours",
+    runtime: str | None = None,
+    precision: str = "fp32",
+    calibration=None,
 ) -> dict:
     """Evaluate a c2f checkpoint; write ``REPORT.json`` and ``REPORT.predictions.csv`` beside it.
 
@@ -225,9 +231,16 @@ def evaluate_checkpoint(
     ``c2f.inference.prepare_for_inference(model, dtype)`` (the report records which).
     ``protocol``: "ours" (the image alone) or "authors" (true scene's centroids and true
     cluster, as the paper's c2f numbers were measured); the report records it.
+    ``runtime``/``precision``/``calibration``: evaluate the model compiled by
+    :func:`c2f.runtime.compile_model` (see :func:`load_predictor`); the report records them.
     """
     check_protocol(protocol)
-    predictor = Predictor.from_checkpoint(checkpoint_path, dtype)
+    if runtime not in (None, "torch") and protocol == "authors":
+        raise C2FError(
+            "the authors' protocol gives the model the true scene and clusters: "
+            f"use the PyTorch model, not --runtime {runtime}"
+        )
+    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration)
     scene_names = predictor.scene_names
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     if split is not None:
@@ -263,13 +276,20 @@ def evaluate_checkpoint(
             "scene_names": scene_names,
             "left_out": left_out,
             "dropped_outliers": [outlier.img_path for outlier in table.dropped_outliers],
-            "inference_dtype": None if dtype is None else str(dtype).replace("torch.", ""),
+            # the PyTorch model's dtype when it was prepared (c2f.inference), else None
+            "inference_dtype": TORCH_DTYPE_NAMES[precision] if runtime == "torch" else _dtype_name(dtype),
+            "runtime": runtime or "torch",
+            "precision": precision if runtime else ("bf16" if dtype == torch.bfloat16 else "fp32"),
         }
     )
     if out_path is not None:
         out_path = write_json(out_path, report)
         write_predictions(predictions, table, scene_names, out_path.with_suffix(".predictions.csv"))
     return report
+
+
+def _dtype_name(dtype) -> str | None:
+    return None if dtype is None else str(dtype).replace("torch.", "")
 
 
 def write_predictions(predictions: dict, table, scene_names, path) -> Path:
@@ -329,8 +349,51 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def predict_images(checkpoint_path, image_paths, batch_size: int = 16, dtype=None) -> list[dict]:
+def load_predictor(checkpoint_path, dtype=None, runtime=None, precision="fp32", calibration=None) -> Predictor:
+    """:meth:`Predictor.from_checkpoint`, or with ``runtime`` its model compiled for that runtime
+    and ``precision`` (:func:`c2f.runtime.compile_model`, at the checkpoint's test crop).
+
+    ``calibration`` (int8): a tensor of preprocessed training images, or a (data root, labels
+    file or table) pair whose ``train`` rows give
+    :data:`c2f.runtime.CALIBRATION_IMAGES` images under the checkpoint's test transform.
+    """
+    if runtime is not None and dtype is not None:
+        raise C2FError("choose --runtime/--precision or --fast/--bf16, not both")
+    predictor = Predictor.from_checkpoint(checkpoint_path, dtype)
+    if runtime is None:
+        if precision != "fp32":
+            raise C2FError(f"--precision {precision} needs a --runtime (e.g. --runtime openvino)")
+        return predictor
+    if isinstance(calibration, tuple):
+        calibration = calibration_set(predictor, *calibration)
+    compiled = compile_model(
+        predictor.model, runtime, precision, image_size=predictor.transform.crop, calibration=calibration
+    )
+    return Predictor(compiled, predictor.scene_names, predictor.transform, predictor.scenes, predictor.checkpoint)
+
+
+def calibration_set(predictor: Predictor, data_root, labels) -> torch.Tensor:
+    """int8 calibration images: :data:`c2f.runtime.CALIBRATION_IMAGES` of the ``train`` rows of
+    ``labels`` (a file or table), spread evenly, under the predictor's test transform."""
+    table = labels if isinstance(labels, Labels) else read_labels(labels)
+    if "train" not in table.split:
+        raise C2FError(f"{table.source}: no 'train' rows to calibrate int8 on (calibration uses training images)")
+    dataset = PoseDataset(
+        table.select(split="train"),
+        data_root,
+        train=False,
+        scene_names=predictor.scene_names,
+        resize=predictor.transform.resize,
+        crop=predictor.transform.crop,
+    )
+    return calibration_images(dataset)
+
+
+def predict_images(
+    checkpoint_path, image_paths, batch_size: int = 16, dtype=None, runtime=None, precision="fp32", calibration=None
+) -> list[dict]:
     """Pose and scene of image files, from the image alone: one dict per image (``image``,
-    ``scene``, ``t``, ``q``; see :meth:`c2f.predictor.Predictor.predict_files`; ``dtype`` as in
-    :func:`evaluate_checkpoint`)."""
-    return Predictor.from_checkpoint(checkpoint_path, dtype).predict_files(image_paths, batch_size)
+    ``scene``, ``t``, ``q``; see :meth:`c2f.predictor.Predictor.predict_files`; the model
+    options as in :func:`load_predictor`)."""
+    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration)
+    return predictor.predict_files(image_paths, batch_size)

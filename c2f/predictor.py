@@ -69,7 +69,8 @@ class Predictor:
 
     @property
     def device(self) -> torch.device:
-        return next(self.model.parameters()).device
+        # a compiled model (c2f.runtime) names its device; a module's is its parameters'
+        return getattr(self.model, "device", None) or next(self.model.parameters()).device
 
     @torch.inference_mode()
     def predict(self, images: torch.Tensor) -> dict:

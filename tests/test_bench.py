@@ -50,7 +50,8 @@ def test_pose_difference_is_zero_for_float32_and_matches_its_own_definition():
     images = torch.randn(4, 3, 64, 64, generator=torch.Generator().manual_seed(1))
     # Same dtype: the prepared model differs only by rounding (folded BatchNorm).
     same = pose_difference(model, images, dtype=torch.float32)
-    assert same["max_position_m"] < 1e-5 and same["max_orientation_deg"] < 1e-3 and same["selection_changes"] == 0
+    # (1e-4 m: the runtimes' fp32 bar; folded BatchNorm rounds to ~1e-5 on some thread counts)
+    assert same["max_position_m"] < 1e-4 and same["max_orientation_deg"] < 1e-3 and same["selection_changes"] == 0
     if not bf16_supported("cpu"):
         pytest.skip("no native bf16 on this CPU")
     difference = pose_difference(model, images)
