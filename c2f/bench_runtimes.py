@@ -36,6 +36,7 @@ from c2f.train import cached_run, ensure_trained
 # The issue's bar for a reduced-precision path: median change and share of flipped selections.
 POSE_TARGET = {"median_position_m": 0.01, "median_orientation_deg": 0.5, "selection_change_share": 0.02}
 SCALING_SCENES = (1, 7, 100, 1000)
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 TIMING_MODEL = {"layers": 6, "scenes": 7, "image_size": 224}
 QUICK_RUNTIMES = {"layers": 1, "scenes": 7, "image_size": 64, "repeats": 2, "warmup": 1, "scene_counts": (1, 7)}
 RUNTIME_ROW_FIELDS = (
@@ -113,7 +114,9 @@ def _runtime_study(
     reference, layers, scenes, image_size, repeats, warmup, scene_counts, runtimes, precisions, threads, log
 ) -> dict:
     torch.manual_seed(0)
-    rates = {"fp32_gflops": matmul_rate(torch.float32), "bf16_gflops": matmul_rate(torch.bfloat16)}
+    # the best of three: a floor is what the machine can do at its best (single measurements of a
+    # shared machine's rate were seen to swing 95-177 GFLOP/s)
+    rates = {f"{name}_gflops": max(matmul_rate(dtype) for _ in range(3)) for name, dtype in DTYPES.items()}
     model = paper_model(layers, scenes)
     images = torch.randn(1, 3, image_size, image_size)
     # int8 calibration of the timing model: its activation ranges, not its accuracy, matter here
@@ -249,4 +252,24 @@ def format_runtimes(study: dict) -> str:
             f"{row['gflop_per_s']:6.1f} GFLOP/s"
             for row in study["scaling"]
         ]
+    return "\n".join(lines)
+
+
+def runtimes_markdown(study: dict) -> str:
+    """The runtimes table as Markdown (the README's, generated from a saved study)."""
+    lines = [
+        "| runtime | precision | ms | × fp32 floor | vs PyTorch fp32 | pose change, median | max | arg-max flips |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in study["rows"]:
+        if not row["offered"]:
+            lines.append(f"| {row['runtime']} | {row['precision']} | not offered | | | | | |")
+            continue
+        change = row["pose_change"]
+        lines.append(
+            f"| {row['runtime']} | {row['precision']} | {row['ms']:.1f} | {row['x_fp32_floor']:.2f} | "
+            f"{row['speedup_vs_torch_fp32']:.2f}× | {100 * change['median_position_m']:.2g} cm / "
+            f"{change['median_orientation_deg']:.2g}° | {100 * change['max_position_m']:.2g} cm / "
+            f"{change['max_orientation_deg']:.2g}° | {change['selection_changes']} / {change['images']} |"
+        )
     return "\n".join(lines)

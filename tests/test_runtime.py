@@ -6,14 +6,14 @@ import json
 import numpy as np
 import pytest
 import torch
-from conftest import model_with_batch_statistics, run_cli
+from conftest import REPO_ROOT, model_with_batch_statistics, run_cli
 
 from c2f.bench import output_difference
-from c2f.bench_runtimes import QUICK_RUNTIMES, RUNTIME_ROW_FIELDS, reference_set, runtime_study
+from c2f.bench_runtimes import QUICK_RUNTIMES, RUNTIME_ROW_FIELDS, reference_set, runtime_study, runtimes_markdown
 from c2f.errors import C2FError
 from c2f.export import export_onnx
 from c2f.inference import bf16_supported
-from c2f.runtime import NOT_OFFERED, RUNTIMES, compile_model, export_openvino
+from c2f.runtime import CALIBRATION_IMAGES, NOT_OFFERED, RUNTIMES, compile_model, export_openvino
 from c2f.train import cached_run, ensure_trained
 
 pytest.importorskip("onnxruntime")
@@ -157,3 +157,20 @@ def test_evaluate_with_openvino_equals_evaluate(tmp_path):
         assert other["median_position_m"] == pytest.approx(values["median_position_m"], abs=1e-4)
         assert other["median_orientation_deg"] == pytest.approx(values["median_orientation_deg"], abs=1e-3)
         assert other["scene_accuracy"] == values["scene_accuracy"]
+
+
+def test_the_readme_runtimes_table_is_generated_from_the_committed_bench():
+    committed = json.loads((REPO_ROOT / "data" / "results" / "runtimes_bench.json").read_text())
+    readme = (REPO_ROOT / "README.md").read_text()
+    start = readme.index("by c2f.bench_runtimes.runtimes_markdown -->\n") + len(
+        "by c2f.bench_runtimes.runtimes_markdown -->\n"
+    )
+    assert readme[start : readme.index("\n<!-- end of runtimes table -->")] == runtimes_markdown(committed)
+    assert f"calibrated on {CALIBRATION_IMAGES} training images" in readme
+    for row in committed["rows"]:
+        assert set(row) == set(RUNTIME_ROW_FIELDS)
+    model = committed["model"]
+    assert (model["layers"], model["scenes"], model["image_size"], committed["machine"]["threads"]) == (6, 7, 224, 2)
+    machine = committed["machine"]
+    assert machine["cpu_capability"] == "AVX2" and not machine["bf16_native"]  # "an AVX2 CPU without native bf16"
+    assert f"{model['layers']}+{model['layers']} layers, {model['scenes']} scenes, 224², batch 1, 2 threads" in readme
