@@ -174,3 +174,19 @@ def test_the_readme_runtimes_table_is_generated_from_the_committed_bench():
     machine = committed["machine"]
     assert machine["cpu_capability"] == "AVX2" and not machine["bf16_native"]  # "an AVX2 CPU without native bf16"
     assert f"{model['layers']}+{model['layers']} layers, {model['scenes']} scenes, 224², batch 1, 2 threads" in readme
+
+
+def test_bench_latency_quick_saves_the_runtimes_table_and_its_filters(tmp_path):
+    out = tmp_path / "latency.json"
+    result = run_cli("bench", "latency", "--quick", "--threads", "1", "--runtime", "onnxruntime", "--out", out)
+    assert result.returncode == 0, result.stderr
+    saved = json.loads(out.read_text())
+    assert saved["rows"] and saved["quick"]  # the scalability table is still there
+    rows = saved["runtimes"]["rows"]
+    assert [(row["runtime"], row["precision"]) for row in rows] == [
+        ("onnxruntime", "fp32"),
+        ("onnxruntime", "bf16"),
+        ("onnxruntime", "int8"),
+    ]
+    assert rows[0]["offered"] and not rows[1]["offered"] and not rows[2]["offered"]
+    assert rows[0]["pose_change"]["selection_changes"] == 0 and "onnxruntime  fp32" in result.stdout
