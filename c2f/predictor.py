@@ -30,7 +30,8 @@ def unit_quaternion_pose(pose: torch.Tensor) -> torch.Tensor:
 
 
 class Predictor:
-    """A model in eval mode (a :class:`c2f.inference.PreparedModel` when a dtype was asked for) and
+    """A model in eval mode (a :class:`c2f.inference.PreparedModel` when a dtype was asked for, a
+    :class:`c2f.runtime.CompiledModel` from :func:`c2f.evaluate.load_predictor`) and
     what goes with it: ``scene_names`` (index i is ``scene_names[i]``), ``transform`` (the test
     :class:`~c2f.data.dataset.PoseTransform`), ``scenes`` (the scenes the run was trained on;
     empty: every scene) and ``checkpoint`` (the checkpoint dict, current format)."""

@@ -94,6 +94,7 @@ class CompiledModel:
 
     def __init__(self, run, runtime: str, precision: str, image_size: int, threads, source, graph=None):
         self._run = run
+        self._temporary = None  # the temporary folder holding ``graph``, kept as long as this lives
         self.runtime, self.precision, self.image_size, self.threads = runtime, precision, image_size, threads
         self.config = source.config
         self.position_centroids = source.position_centroids
@@ -242,9 +243,7 @@ def _compile_openvino(onnx_path, model, precision, threads, image_size, calibrat
         results = request.infer({0: images.numpy()})
         return {name: np.array(results[output]) for name, output in zip(names, compiled.outputs, strict=True)}
 
-    result = CompiledModel(run, "openvino", precision, image_size, threads, model, graph=onnx_path)
-    result.openvino_model = graph  # for export: openvino.save_model(result.openvino_model, path)
-    return result
+    return CompiledModel(run, "openvino", precision, image_size, threads, model, graph=onnx_path)
 
 
 def quantize_int8(graph, calibration):

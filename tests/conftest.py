@@ -2,6 +2,7 @@
 
 import contextlib
 import io
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -15,11 +16,20 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = REPO_ROOT.parent / "shared" / "reference"
 
 
+def absent_shared(what: str):
+    """``../shared`` material a test needs is missing: skip, or fail where ``C2F_REQUIRE_SHARED=1``
+    (``.ci/run`` sets it: in CI a missing ``../shared`` must not pass as skipped tests)."""
+    message = f"../shared/{what} is absent"
+    if os.environ.get("C2F_REQUIRE_SHARED") == "1":
+        pytest.fail(f"{message} (C2F_REQUIRE_SHARED=1: CI must have ../shared beside the repository)")
+    pytest.skip(message)
+
+
 @pytest.fixture
 def reference_dir() -> Path:
-    """``../shared/reference`` beside the repository; tests that need it skip when it is absent."""
+    """``../shared/reference`` beside the repository (see :func:`absent_shared` when it is absent)."""
     if not REFERENCE.is_dir():
-        pytest.skip("../shared/reference is not present")
+        absent_shared("reference")
     return REFERENCE
 
 

@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import absent_shared
 
 from c2f import backbone
 from c2f.backbone import (
@@ -31,7 +32,7 @@ MILITARY_UNIFORM = 652  # ImageNet class index
 
 def _official():
     if not OFFICIAL_SMALL.exists():
-        pytest.skip("../shared/reference is absent")
+        absent_shared("reference")
     return torch.load(OFFICIAL_SMALL, weights_only=True)
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import absent_shared
 
 from c2f.clustering import Centroids
 from c2f.errors import C2FError
@@ -24,7 +25,7 @@ LAYOUT = REFERENCE / "official_c2f_7scenes_state_dict_layout.json"
 @pytest.fixture(scope="module")
 def reference():
     if not SMALL.exists():
-        pytest.skip("../shared/reference is absent")
+        absent_shared("reference")
     return torch.load(SMALL, weights_only=True)
 
 
@@ -46,7 +47,7 @@ def reference_run(reference, reference_model):
 @pytest.fixture(scope="module")
 def layout():
     if not LAYOUT.exists():
-        pytest.skip("../shared/reference is absent")
+        absent_shared("reference")
     return json.loads(LAYOUT.read_text())
 
 

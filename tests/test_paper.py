@@ -5,7 +5,7 @@ scene names, averages against their scenes, and the tables that repeat each othe
 import re
 
 import pytest
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, absent_shared
 
 from c2f import paper
 
@@ -28,7 +28,7 @@ AVERAGE_DISAGREES = {("cambridge", "InLoc"), ("cambridge", "LSTM-PN"), ("7scenes
 @pytest.fixture(scope="module")
 def tex() -> str:
     if not PAPER_TEX.is_file():
-        pytest.skip("../shared/paper is not present")
+        absent_shared("paper")
     # A "%" at the end of a line joins it to the next (cells are broken across lines that way).
     return re.sub(r"%[ \t]*\n", "", PAPER_TEX.read_text())
 

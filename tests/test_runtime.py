@@ -2,11 +2,13 @@
 within its stated tolerance on a trained model, and what a runtime does not offer is a clear error."""
 
 import json
+import os
 
 import numpy as np
 import pytest
 import torch
 from conftest import REPO_ROOT, model_with_batch_statistics, run_cli
+from test_runtime_process import CHILD_PROCESS
 
 from c2f.bench import output_difference
 from c2f.bench_runtimes import QUICK_RUNTIMES, RUNTIME_ROW_FIELDS, reference_set, runtime_study, runtimes_markdown
@@ -16,6 +18,11 @@ from c2f.inference import bf16_supported
 from c2f.runtime import CALIBRATION_IMAGES, NOT_OFFERED, RUNTIMES, compile_model, export_openvino
 from c2f.train import cached_run, ensure_trained
 
+# OpenVINO and NNCF bring native thread pools of their own (TBB) beside PyTorch's OpenMP; after
+# these tests ran inside the long pytest process, a later test once died of a segmentation fault.
+# So this module runs in a process of its own, started by tests/test_runtime_process.py.
+if os.environ.get(CHILD_PROCESS) != "1":
+    pytest.skip("runs in a process of its own (tests/test_runtime_process.py)", allow_module_level=True)
 pytest.importorskip("onnxruntime")
 openvino = pytest.importorskip("openvino")
 pytest.importorskip("nncf")
