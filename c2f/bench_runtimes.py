@@ -28,6 +28,7 @@ from c2f.bench import (
 )
 from c2f.data.dataset import PoseDataset
 from c2f.errors import C2FError
+from c2f.evaluate import calibration_set
 from c2f.inference import bf16_supported
 from c2f.predictor import Predictor
 from c2f.runtime import PRECISIONS, RUNTIMES, calibration_images, compile_model
@@ -58,18 +59,16 @@ def reference_set(preset: str = "tiny", count: int = 64, log=None):
     of the cached ``preset`` run (trained into the cache when missing)."""
     predictor = Predictor.from_checkpoint(ensure_trained(preset, log=log))
     data = cached_run(preset)[1]
-    sets = {
-        name: PoseDataset(
-            data / f"{name}.csv",
-            data,
-            train=False,
-            scene_names=predictor.scene_names,
-            resize=predictor.transform.resize,
-            crop=predictor.transform.crop,
-        )
-        for name in ("train", "test")
-    }
-    return predictor.model.eval(), calibration_images(sets["test"], count), calibration_images(sets["train"])
+    test_set = PoseDataset(
+        data / "test.csv",
+        data,
+        train=False,
+        scene_names=predictor.scene_names,
+        resize=predictor.transform.resize,
+        crop=predictor.transform.crop,
+    )
+    calibration = calibration_set(predictor, data, data / "train.csv")
+    return predictor.model.eval(), calibration_images(test_set, count), calibration
 
 
 def within_target(change: dict) -> bool:
