@@ -24,6 +24,12 @@ from c2f.errors import C2FError, at
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 # Fields that describe a recipe in words and change nothing in what it trains.
 PROSE_FIELDS = ("description", "reproduces")
+# Fields that change how a run goes (speed, logs, files) and not its numbers: they may differ on resume.
+RUNTIME_FIELDS = ("progress", "num_workers", "log_every", "checkpoint_every", "dist_timeout_s")
+# Training arithmetic: fp32; tf32 (CUDA's TF32 matrix units for fp32 work); bf16 (autocast, TF32 beside it).
+TRAIN_PRECISIONS = ("fp32", "tf32", "bf16")
+# Which held-out rows of --val labels a validation scores: "auto" is 'val' where the file has any, else 'test'.
+VALIDATE_SPLITS = ("auto", "val", "test")
 
 
 @dataclass
@@ -116,9 +122,10 @@ class TrainConfig:
     augment: bool = True  # False: train on the test transform (resize, centre crop, no jitter)
     color_jitter: list = field(default_factory=lambda: [0.5, 0.5, 0.5, 0.2])
     equalize_scenes: bool = False
-    num_workers: int = 0
+    num_workers: int = -1  # data-loading processes per training process; -1: c2f.train.default_workers
     # optimisation (Adam as the authors: beta 0.9/0.999, eps 1e-10, weight decay 1e-4)
-    batch_size: int = 8
+    batch_size: int = 8  # the global batch: divided among the processes of a torchrun job
+    precision: str = "fp32"  # TRAIN_PRECISIONS
     epochs: int = 30
     max_steps: int = 0  # stop after this many steps (0: run all epochs)
     lr: float = 1e-4
@@ -140,7 +147,9 @@ class TrainConfig:
     log_every: int = 10
     checkpoint_every: int = 0  # also write last.pt every N steps (0: at the end of each epoch only)
     validate_every: int = 0  # epochs between validations on --val labels (0: never)
+    validate_split: str = "auto"  # VALIDATE_SPLITS
     progress: bool = True
+    dist_timeout_s: int = 1800  # torchrun: how long a process waits for the others in one collective
 
     def __post_init__(self):
         self.validate()
@@ -156,9 +165,10 @@ class TrainConfig:
             "resize": 1,
             "crop": 1,
             "max_steps": 0,
-            "num_workers": 0,
+            "num_workers": -1,
             "checkpoint_every": 0,
             "validate_every": 0,
+            "dist_timeout_s": 1,
         }
         for name, low in at_least.items():
             value = getattr(self, name)
@@ -184,15 +194,19 @@ class TrainConfig:
         for name in ("init_from", "description", "synthetic", "reproduces"):
             if not isinstance(getattr(self, name), str):
                 raise at(source, f"must be a string, got {getattr(self, name)!r}", field=name)
+        for name, choices in (("precision", TRAIN_PRECISIONS), ("validate_split", VALIDATE_SPLITS)):
+            if getattr(self, name) not in choices:
+                raise at(source, f"must be one of {', '.join(choices)}, got {getattr(self, name)!r}", field=name)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def settings_key(self) -> str:
-        """A hash of what changes a training run (every field but the prose ones, ``PROSE_FIELDS``):
-        the cache of trained runs and the study's saved rows are keyed by it, so that mending a
-        preset's description retrains nothing."""
-        settings = {name: value for name, value in self.to_dict().items() if name not in PROSE_FIELDS}
+        """A hash of what changes a training run's numbers (every field but ``PROSE_FIELDS`` and
+        ``RUNTIME_FIELDS``): the cache of trained runs and the study's saved rows are keyed by it,
+        so that mending a preset's description or loading with more workers retrains nothing."""
+        ignored = PROSE_FIELDS + RUNTIME_FIELDS
+        settings = {name: value for name, value in self.to_dict().items() if name not in ignored}
         return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
 
     @classmethod

@@ -66,6 +66,10 @@ def test_overrides_reach_typed_settings_and_unknown_names_are_errors():
         ("freeze=backbone.*", "freeze"),
         ("adam_betas=[0.9]", "adam_betas"),
         ("init_from=5", "init_from"),
+        ("num_workers=-2", "num_workers"),
+        ("precision=fp16", "precision"),
+        ("validate_split=train", "validate_split"),
+        ("dist_timeout_s=0", "dist_timeout_s"),
     ],
 )
 def test_settings_that_cannot_drive_a_run_are_clear_errors(assignment, field):
@@ -73,9 +77,11 @@ def test_settings_that_cannot_drive_a_run_are_clear_errors(assignment, field):
         apply_overrides(load_preset("7scenes"), [assignment])
 
 
-def test_the_settings_key_ignores_prose_and_follows_every_other_setting():
+def test_the_settings_key_ignores_prose_and_runtime_settings_and_follows_every_other_setting():
     config = load_preset("bench")
     key = config.settings_key()
-    assert apply_overrides(config, ["description=mended wording", "reproduces=a row"]).settings_key() == key
-    for change in ("lr=0.001", "seed=1", "model.position_clusters=2", "epochs=11"):
+    unchanged = ["description=mended wording", "reproduces=a row", "num_workers=3", "progress=false", "log_every=7"]
+    unchanged += ["checkpoint_every=5", "dist_timeout_s=60"]
+    assert apply_overrides(config, unchanged).settings_key() == key
+    for change in ("lr=0.001", "seed=1", "model.position_clusters=2", "epochs=11", "precision=bf16", "batch_size=8"):
         assert apply_overrides(config, [change]).settings_key() != key, change

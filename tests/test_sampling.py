@@ -1,6 +1,7 @@
 """The order of training samples: equal scene counts, process slices, resumption."""
 
 import numpy as np
+import pytest
 import torch
 
 from c2f.data.sampling import EpochSampler, equalized_indices
@@ -20,21 +21,32 @@ def test_equalized_indices_give_every_scene_equal_counts():
 
 def test_sampler_splits_global_batches_across_processes():
     scene_ids = np.repeat([0, 1, 2], [5, 3, 9])
-    single = list(EpochSampler(scene_ids, batch_size=4, seed=7))
-    ranks = [list(EpochSampler(scene_ids, batch_size=2, seed=7, rank=r, world_size=2)) for r in range(2)]
-    merged = [item for step in range(len(single) // 4) for r in range(2) for item in ranks[r][2 * step : 2 * step + 2]]
-    assert merged == single
-    resumed = EpochSampler(scene_ids, batch_size=4, seed=7)
+    single = list(EpochSampler(scene_ids, global_batch=4, seed=7))
+    for world in (2, 4):
+        share = 4 // world
+        samplers = [EpochSampler(scene_ids, global_batch=4, seed=7, rank=r, world_size=world) for r in range(world)]
+        assert all(s.steps_per_epoch() == len(single) // 4 and s.batch_size == share for s in samplers)
+        ranks = [list(s) for s in samplers]
+        merged = [
+            item
+            for step in range(len(single) // 4)
+            for r in range(world)
+            for item in ranks[r][share * step : share * (step + 1)]
+        ]
+        assert merged == single  # the same samples, with the same augmentation seeds, at every world size
+    with pytest.raises(ValueError, match="does not divide among 3 processes"):
+        EpochSampler(scene_ids, global_batch=4, seed=7, world_size=3)
+    resumed = EpochSampler(scene_ids, global_batch=4, seed=7)
     resumed.set_epoch(0, start_step=2)
     assert list(resumed) == single[8:]
-    other_epoch = EpochSampler(scene_ids, batch_size=4, seed=7)
+    other_epoch = EpochSampler(scene_ids, global_batch=4, seed=7)
     other_epoch.set_epoch(1)
     assert [r for r, _ in other_epoch] != [r for r, _ in single]
 
 
 def test_equalising_sampler_gives_every_scene_the_largest_scenes_count_each_epoch():
     scene_ids = np.repeat([0, 1, 2], [9, 2, 4])
-    sampler = EpochSampler(scene_ids, batch_size=3, seed=4, equalize_scenes=True)
+    sampler = EpochSampler(scene_ids, global_batch=3, seed=4, equalize_scenes=True)
     epochs = []
     for epoch in range(3):
         sampler.set_epoch(epoch)
@@ -43,5 +55,5 @@ def test_equalising_sampler_gives_every_scene_the_largest_scenes_count_each_epoc
         np.testing.assert_array_equal(np.bincount(scene_ids[rows]), [9, 9, 9])
         epochs.append(rows)
     assert epochs[0] != epochs[1]
-    again = EpochSampler(scene_ids, batch_size=3, seed=4, equalize_scenes=True)
+    again = EpochSampler(scene_ids, global_batch=3, seed=4, equalize_scenes=True)
     assert [row for row, _ in again] == epochs[0]  # a function of (seed, epoch) alone

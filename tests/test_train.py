@@ -1,4 +1,5 @@
-"""Training engine: loss goes down, exact resume after SIGKILL, DDP, checkpoint errors."""
+"""Training engine: loss goes down, exact resume after SIGKILL, checkpoint errors (several processes:
+test_distributed.py)."""
 
 import json
 import os
@@ -74,7 +75,16 @@ def test_short_training_lowers_the_loss(mini_data, tmp_path):
         assert key in metrics[-1]
     checkpoint = load_checkpoint(last)
     assert set(checkpoint) == {"format", "model", "model_config", "train_config", "scene_names", "resume"}
-    assert set(checkpoint["resume"]) == {"optimizer", "scheduler", "loss", "epoch", "step", "rng", "world_size"}
+    assert set(checkpoint["resume"]) == {
+        "optimizer",
+        "scheduler",
+        "loss",
+        "epoch",
+        "step",
+        "rng",
+        "world_size",
+        "global_batch",
+    }
     assert checkpoint["resume"]["step"] == len(losses) and checkpoint["model"]["position_centroids"].shape == (2, 2, 3)
     with pytest.raises(C2FError, match="exists: pass --resume"):
         train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
@@ -125,56 +135,6 @@ def test_resume_after_sigkill_mid_epoch_gives_the_same_weights(mini_data, tmp_pa
     # the metrics log has every step exactly once
     steps = [m["step"] for m in read_metrics(tmp_path / "killed") if "total" in m]
     assert steps == list(range(1, a["resume"]["step"] + 1))
-
-
-def test_two_gloo_processes_match_one_process_with_the_same_global_batch(mini_data, tmp_path):
-    # lr 1e-3: a gentle step keeps the BatchNorm-induced difference small against the weight scale
-    common = dict(epochs=1, deterministic=True, lr=1e-3, **{"model.dropout": 0.0})
-    one = run_training([mini_data, tmp_path / "one", -1, "fresh", *tiny_overrides(batch_size=4, **common)])
-    assert one.returncode == 0, one.stderr
-    script = tmp_path / "run.py"
-    script.write_text(RUN_SCRIPT)
-    two = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--nproc_per_node",
-            "2",
-            "--master_port",
-            str(29500 + os.getpid() % 1000),
-            str(script),
-            str(mini_data),
-            str(tmp_path / "two"),
-            "-1",
-            "fresh",
-            *tiny_overrides(batch_size=2, **common),
-        ],
-        cwd=REPO_ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    assert two.returncode == 0, two.stderr[-3000:]
-    a, b = load_checkpoint(tmp_path / "one" / "last.pt"), load_checkpoint(tmp_path / "two" / "last.pt")
-    assert a["resume"]["step"] == b["resume"]["step"] > 0
-    change = (
-        sum(
-            float((a["model"][k].float() - b["model"][k].float()).norm() ** 2)
-            for k in a["model"]
-            if a["model"][k].is_floating_point()
-        )
-        ** 0.5
-    )
-    total = (
-        sum(float(a["model"][k].float().norm() ** 2) for k in a["model"] if a["model"][k].is_floating_point()) ** 0.5
-    )
-    # BatchNorm sees 2 images per process instead of 4, so the runs differ slightly, not more
-    assert change < 0.02 * total, (change, total)
-    # only rank 0 wrote the log, once per step
-    steps = [m["step"] for m in read_metrics(tmp_path / "two") if "total" in m]
-    assert steps == list(range(1, b["resume"]["step"] + 1))
 
 
 def test_truncated_and_foreign_checkpoints_give_clear_errors(mini_data, tmp_path):
@@ -382,24 +342,6 @@ def test_validation_uses_the_held_out_rows_of_the_runs_scenes(mini_data, tmp_pat
     (validation,) = [m for m in read_metrics(tmp_path / "run") if "validation" in m]
     test_rows = read_labels(mini_data / "test.csv").select(scenes=[scene])
     assert validation["validation"]["images"] == len(test_rows) and validation["epoch"] == 0
-
-
-def test_resuming_with_another_number_of_processes_is_refused(mini_data, tmp_path):
-    config = config_for_tests(epochs=2, max_steps=2)
-    last = train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
-    checkpoint = load_checkpoint(last)
-    assert checkpoint["resume"]["world_size"] == 1
-    checkpoint["resume"]["world_size"] = 2
-    torch.save(checkpoint, last)
-    with pytest.raises(C2FError, match="trained with 2 process"):
-        train(
-            config_for_tests(epochs=2),
-            mini_data,
-            mini_data / "train.csv",
-            tmp_path / "run",
-            resume=True,
-            log=lambda *_: None,
-        )
 
 
 def test_initialising_takes_each_scenes_own_query_by_name(mini_data, tmp_path):

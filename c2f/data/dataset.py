@@ -302,9 +302,13 @@ class PoseDataset(Dataset):
         return image
 
     def __getitem__(self, row: int) -> dict:
+        return self.item(row)
+
+    def item(self, row: int, generator: torch.Generator | None = None) -> dict:
+        """Row ``row``, its augmentation drawn from ``generator`` (None: torch's global one)."""
         row = int(row)
         item = {
-            "image": self.transform(self.load_image(row)),
+            "image": self.transform(self.load_image(row), generator),
             "pose": torch.from_numpy(self.poses[row].copy()),
             "scene": torch.tensor(self.scene_ids[row], dtype=torch.int64),
         }

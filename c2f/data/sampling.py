@@ -50,25 +50,29 @@ class EpochSampler(torch.utils.data.Sampler):
 
     The epoch's order is a permutation drawn from a generator seeded with ``(seed, epoch)`` (or,
     with scene equalisation, a draw with replacement that gives every scene as many samples as
-    the largest one). Global batches of ``batch_size × world_size`` are consecutive slices of it,
-    and process ``rank`` takes its own ``batch_size`` rows of each, so one process with batch 8
-    sees exactly what two processes with batch 4 see together. Incomplete final batches are
-    dropped (as ``drop_last``) so every step has the same size on every process. Skipping the
-    first ``start_step`` batches resumes mid-epoch.
+    the largest one). Global batches of ``global_batch`` rows are consecutive slices of it, and
+    process ``rank`` of ``world_size`` takes its own ``global_batch / world_size`` rows of each,
+    so one process sees exactly what two processes see together, and the steps per epoch do not
+    depend on the number of processes. Incomplete final batches are dropped (as ``drop_last``)
+    so every step has the same size on every process. Skipping the first ``start_step`` batches
+    resumes mid-epoch.
     """
 
     def __init__(
         self,
         scene_ids: np.ndarray,
-        batch_size: int,
+        global_batch: int,
         seed: int,
         rank: int = 0,
         world_size: int = 1,
         equalize_scenes: bool = False,
     ):
+        if global_batch % world_size:
+            raise ValueError(f"a global batch of {global_batch} does not divide among {world_size} processes")
         self.scene_ids = np.asarray(scene_ids)
-        self.batch_size, self.seed = batch_size, seed
+        self.global_batch, self.seed = global_batch, seed
         self.rank, self.world_size = rank, world_size
+        self.batch_size = global_batch // world_size  # this process's share of each step
         self.equalize_scenes = equalize_scenes
         self.epoch, self.start_step = 0, 0
 
@@ -79,19 +83,16 @@ class EpochSampler(torch.utils.data.Sampler):
         return np.asarray(equalized_indices(self.scene_ids, generator))
 
     def steps_per_epoch(self) -> int:
-        return len(self.epoch_rows(0)) // (self.batch_size * self.world_size)
+        return len(self.epoch_rows(0)) // self.global_batch
 
     def set_epoch(self, epoch: int, start_step: int = 0) -> None:
         self.epoch, self.start_step = epoch, start_step
 
     def __iter__(self):
         rows = self.epoch_rows(self.epoch)
-        global_batch = self.batch_size * self.world_size
-        for step in range(self.start_step, len(rows) // global_batch):
-            for position in range(
-                step * global_batch + self.rank * self.batch_size,
-                step * global_batch + (self.rank + 1) * self.batch_size,
-            ):
+        for step in range(self.start_step, len(rows) // self.global_batch):
+            first = step * self.global_batch + self.rank * self.batch_size
+            for position in range(first, first + self.batch_size):
                 # one seed per (run seed, epoch, position): the same sample gets the same
                 # augmentation however the run was split into processes or restarts
                 yield int(rows[position]), (self.seed * 1_000_003 + self.epoch) * 10_000_019 + position
@@ -101,7 +102,9 @@ class EpochSampler(torch.utils.data.Sampler):
 
 
 class SeededItems(torch.utils.data.Dataset):
-    """Wraps a Dataset so that item ``(row, seed)`` is drawn with torch's RNG seeded by ``seed``."""
+    """Wraps a :class:`~c2f.data.dataset.PoseDataset` so that item ``(row, seed)`` draws its
+    augmentation from a private generator seeded by ``seed``: no global generator (the CPU one
+    that dropout uses, or a CUDA one) is read or reseeded."""
 
     def __init__(self, dataset):
         self.dataset = dataset
@@ -111,6 +114,4 @@ class SeededItems(torch.utils.data.Dataset):
 
     def __getitem__(self, key):
         row, seed = key
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed % (2**63))
-            return self.dataset[row]
+        return self.dataset.item(row, torch.Generator().manual_seed(seed % (2**63)))
