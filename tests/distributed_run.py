@@ -1,6 +1,7 @@
 """One training process for tests/test_distributed.py, started by python or by torchrun.
 
-    python distributed_run.py DATA OUT [--resume] [--start FILE] [--snapshot STEP FILE] [--no-averaging] --settings SETTINGS
+    python distributed_run.py DATA OUT [--resume] [--start FILE] [--snapshot STEP FILE] [--no-averaging]
+        --settings FIELD=VALUE ...
 
 The backbone's drop-connect (stochastic depth) is switched off, as the tests switch dropout off:
 each process draws its own masks, so with them on two processes could not match one.
@@ -19,7 +20,6 @@ from pathlib import Path
 import torch
 
 import c2f.backbone
-import c2f.train
 from c2f.train import apply_overrides, load_preset, start_run, train
 
 
@@ -52,7 +52,7 @@ def main() -> None:
         run = start_run(config, args.data, labels, args.out.parent / (args.out.name + "-start"), False, None)
         torch.save(run.module.model.state_dict(), args.start)
     if args.no_averaging:
-        c2f.train.nn.parallel.DistributedDataParallel = NoAveraging
+        torch.nn.parallel.DistributedDataParallel = NoAveraging  # c2f.run wraps the module in it
 
     def on_step(step, terms):
         if args.snapshot and step == int(args.snapshot[0]) and int(os.environ.get("RANK", 0)) == 0:
