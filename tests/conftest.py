@@ -16,6 +16,23 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = REPO_ROOT.parent / "shared" / "reference"
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--run-slow", action="store_true", help="also run the tests marked slow and the notebooks (CI does)"
+    )
+
+
+def pytest_collection_modifyitems(config, items):
+    """The notebooks are slow tests; without ``--run-slow`` (or ``C2F_RUN_SLOW=1``) slow tests skip."""
+    run_slow = config.getoption("--run-slow") or os.environ.get("C2F_RUN_SLOW") == "1"
+    skip = pytest.mark.skip(reason="slow: pass --run-slow (CI runs every test)")
+    for item in items:
+        if str(item.path).endswith(".ipynb"):
+            item.add_marker(pytest.mark.slow)
+        if not run_slow and item.get_closest_marker("slow"):
+            item.add_marker(skip)
+
+
 def absent_shared(what: str):
     """``../shared`` material a test needs is missing: skip, or fail where ``C2F_REQUIRE_SHARED=1``
     (``.ci/run`` sets it: in CI a missing ``../shared`` must not pass as skipped tests)."""

@@ -387,3 +387,41 @@ def test_runtime_only_settings_may_change_on_resume(mini_data, tmp_path):
     checkpoint = load_checkpoint(last)
     assert checkpoint["resume"]["step"] > 2 and checkpoint["train_config"]["log_every"] == 3
     assert not any("ignoring changed" in line for line in lines)
+
+
+def test_loader_workers_change_no_weight(mini_data, tmp_path):
+    """Each sample's augmentation comes from its own seed, not from a worker's RNG."""
+    runs = {}
+    for workers in (0, 2):
+        config = config_for_tests(epochs=1, deterministic=True, num_workers=workers)
+        runs[workers] = load_checkpoint(
+            train(config, mini_data, mini_data / "train.csv", tmp_path / f"w{workers}", log=None)
+        )
+    assert runs[0]["resume"]["step"] == runs[2]["resume"]["step"] > 0
+    for key, value in runs[0]["model"].items():
+        assert torch.equal(value, runs[2]["model"][key]), key
+
+
+def test_bf16_runs_the_model_under_autocast_and_the_loss_in_fp32(mini_data, tmp_path):
+    from c2f.data.dataset import PoseDataset
+    from c2f.loss import C2FLoss
+    from c2f.run import TrainingModule
+
+    no_clusters = {"model.position_clusters": 0, "model.orientation_clusters": 0}
+    first = train(
+        config_for_tests(max_steps=1, **no_clusters), mini_data, mini_data / "train.csv", tmp_path / "r", log=None
+    )
+    model = model_from_checkpoint(load_checkpoint(first))
+    seen = []
+    model.position_head.register_forward_hook(lambda module, inputs, output: seen.append(output.dtype))
+    dataset = PoseDataset(mini_data / "train.csv", mini_data, train=False, resize=48, crop=48)
+    batch = torch.utils.data.default_collate([dataset[row] for row in range(2)])
+    for autocast, expected in ((None, torch.float32), (torch.bfloat16, torch.bfloat16)):
+        outputs, terms = TrainingModule(model, C2FLoss(), autocast=autocast).train()(batch)
+        assert seen[-1] == expected
+        assert outputs["pose"].dtype == terms["total"].dtype == torch.float32 and torch.isfinite(terms["total"])
+    lines = []
+    config = config_for_tests(epochs=1, precision="bf16")
+    train(config, mini_data, mini_data / "train.csv", tmp_path / "bf16", log=lines.append)
+    assert all(np.isfinite(m["total"]) for m in read_metrics(tmp_path / "bf16") if "total" in m)
+    assert any("precision bf16" in line for line in lines)
