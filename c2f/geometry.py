@@ -27,10 +27,24 @@ def _as_quaternions(q) -> np.ndarray:
     return q
 
 
+def quaternion_norm(q) -> np.ndarray:
+    """The Euclidean norm over the last axis without overflow: a finite quaternion of huge
+    components (1e200, say) has a finite norm, where squaring them would give inf."""
+    q = _as_quaternions(q)
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(q, axis=-1)
+    overflow = ~np.isfinite(norm) & np.all(np.isfinite(q), axis=-1)
+    if np.any(overflow):  # rescale only those: every other norm keeps numpy's exact bits
+        scale = np.max(np.abs(q[overflow]), axis=-1)
+        norm = np.array(norm, copy=True)
+        norm[overflow] = scale * np.linalg.norm(q[overflow] / scale[:, None], axis=-1)
+    return norm
+
+
 def normalize_quaternion(q) -> np.ndarray:
     """Scale quaternions to unit norm; a zero (or non-finite) quaternion is an error, not a NaN."""
     q = _as_quaternions(q)
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    norm = quaternion_norm(q)[..., None]
     if not np.all(np.isfinite(norm)) or np.any(norm < _EPS):
         raise ValueError("cannot normalise a quaternion of zero or non-finite norm")
     return q / norm

@@ -40,6 +40,7 @@ import numpy as np
 
 from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders, write_labels
 from c2f.errors import C2FError
+from c2f.geometry import quaternion_norm
 
 SPLIT_FILES = {"train": "dataset_train.txt", "test": "dataset_test.txt"}
 HEADER_LINES = 3
@@ -82,7 +83,7 @@ def read_split_file(path: Path, scene: str, split: str, check_images: bool = Tru
             for name, text in zip(FIELDS[1:], fields[1:], strict=True)
         ]
         quaternion = np.array(values[3:])
-        norm = float(np.linalg.norm(quaternion))
+        norm = float(quaternion_norm(quaternion))
         if norm < MIN_QUATERNION_NORM:
             raise C2FError(f"{path}, line {line_number}, fields 'W'..'R': zero-norm quaternion")
         if check_images and not (path.parent / image).is_file():

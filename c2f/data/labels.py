@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from c2f.errors import C2FError
+from c2f.geometry import quaternion_norm
 
 COLUMNS = ("scene", "split", "seq", "img_path", "t1", "t2", "t3", "q1", "q2", "q3", "q4")
 POSITION_COLUMNS = ("t1", "t2", "t3")
@@ -276,7 +277,7 @@ def read_labels(path, split: str | None = None, scenes=None, outliers: str = "er
     if not text:
         raise C2FError(f"{path}: no rows after the header")
     numbers = np.array(numbers, dtype=np.float64).reshape(-1, 7)
-    norm = np.linalg.norm(numbers[:, 3:], axis=1)
+    norm = quaternion_norm(numbers[:, 3:])
     labels = Labels(
         *([cell[name] for cell in text] for name in ("scene", "split", "seq", "img_path")),
         numbers[:, :3],
@@ -296,8 +297,14 @@ def _csv_rows(path: Path) -> tuple[dict, list]:
     if not path.is_file():
         raise C2FError(f"{path}: labels file not found")
     try:
-        with open(path, newline="", encoding="utf-8") as handle:
-            rows = list(csv.reader(handle))
+        # utf-8-sig: a byte-order mark (Excel's "CSV UTF-8") is not part of the first column's name
+        with open(path, newline="", encoding="utf-8-sig") as handle:
+            reader = csv.reader(handle)
+            rows, lines, last = [], [], 0
+            for row in reader:
+                rows.append(row)
+                lines.append(last + 1)  # a record's first file line: a quoted field may span lines
+                last = reader.line_num
     except (OSError, UnicodeDecodeError, csv.Error) as error:
         raise C2FError(f"{path}: cannot read labels file ({error})") from None
     if not rows:
@@ -309,7 +316,7 @@ def _csv_rows(path: Path) -> tuple[dict, list]:
             f"{path}, line 1: missing column(s) {', '.join(missing)}; the header must contain {','.join(COLUMNS)}"
         )
     kept = []
-    for line, row in enumerate(rows[1:], start=2):
+    for line, row in zip(lines[1:], rows[1:], strict=True):
         if not row or all(not cell.strip() for cell in row):
             continue  # blank lines carry no row (a trailing newline, say)
         if len(row) != len(header):
@@ -326,7 +333,7 @@ def _checked_row(cell: dict, where: str) -> list[float]:
     if cell["split"] not in SPLITS:
         raise C2FError(f"{where}, field 'split': unknown split '{cell['split']}' (expected one of {', '.join(SPLITS)})")
     values = [parse_finite(cell[name], f"{where}, field '{name}'") for name in POSITION_COLUMNS + ORIENTATION_COLUMNS]
-    if math.sqrt(sum(v * v for v in values[3:])) < 1e-8:
+    if quaternion_norm(values[3:]) < 1e-8:
         raise C2FError(f"{where}, fields 'q1'..'q4': zero-norm quaternion")
     return values
 
@@ -377,6 +384,9 @@ def write_labels(labels: Labels, path) -> Path:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(COLUMNS)
         for i in range(len(labels)):
+            for name in ("scene", "split", "seq", "img_path"):
+                if any(mark in getattr(labels, name)[i] for mark in "\r\n"):
+                    raise C2FError(f"{labels.where(i)}, field '{name}': a line break in a name cannot be written")
             writer.writerow(
                 [labels.scene[i], labels.split[i], labels.seq[i], labels.img_path[i]]
                 + [repr(float(v)) for v in labels.position[i]]
