@@ -139,6 +139,47 @@ def start_run(config: TrainConfig, data_root, labels_path, out_dir, resume: bool
     module = TrainingModule(model, criterion, autocast=_precision(config.precision, device, log)).to(device)
     optimizer = make_optimizer([module], config)
     scheduler = make_scheduler(optimizer, config.lr_step, config.lr_gamma)
+    dataset, sampler, loader = _training_data(config, train_labels, centroids, data_root, rank, world_size, device)
+    run = Run(
+        config,
+        module,
+        module,
+        optimizer,
+        scheduler,
+        dataset,
+        sampler,
+        loader,
+        centroids.scene_names,
+        out_dir,
+        rank,
+        world_size,
+        device,
+        nonfinite=torch.zeros((), dtype=torch.int32, device=device),
+    )
+    if run.steps_per_epoch == 0:
+        raise C2FError(
+            f"{labels_path}: {len(train_labels)} training rows make no full batch of {config.batch_size}; "
+            "lower batch_size"
+        )
+    log(
+        f"{world_size} process(es) on {device.type}: global batch {config.batch_size} = {world_size} × "
+        f"{sampler.batch_size} per process, {run.steps_per_epoch} steps per epoch, {loader.num_workers} loader "
+        f"worker(s) per process, precision {config.precision}"
+    )
+    if checkpoint is not None:
+        _restore(run, checkpoint["resume"], log)
+        run.checked_step = run.step
+    if world_size > 1:
+        run.trained = nn.parallel.DistributedDataParallel(
+            module, device_ids=[local_rank] if device.type == "cuda" else None
+        )
+    if run.is_main:
+        _prepare_out_dir(run, resumed=checkpoint is not None)
+    return run
+
+
+def _training_data(config: TrainConfig, train_labels, centroids, data_root, rank, world_size, device):
+    """(dataset, sampler, loader) of a run's training rows: one loader for the whole run."""
     targets = (
         cluster_targets(train_labels, centroids)
         if (centroids.position_clusters or centroids.orientation_clusters)
@@ -175,42 +216,7 @@ def start_run(config: TrainConfig, data_root, labels_path, out_dir, resume: bool
         # the checkpoint restores for dropout
         generator=torch.Generator().manual_seed(config.seed),
     )
-    run = Run(
-        config,
-        module,
-        module,
-        optimizer,
-        scheduler,
-        dataset,
-        sampler,
-        loader,
-        centroids.scene_names,
-        out_dir,
-        rank,
-        world_size,
-        device,
-        nonfinite=torch.zeros((), dtype=torch.int32, device=device),
-    )
-    if run.steps_per_epoch == 0:
-        raise C2FError(
-            f"{labels_path}: {len(train_labels)} training rows make no full batch of {config.batch_size}; "
-            "lower batch_size"
-        )
-    log(
-        f"{world_size} process(es) on {device.type}: global batch {config.batch_size} = {world_size} × "
-        f"{sampler.batch_size} per process, {run.steps_per_epoch} steps per epoch, {workers} loader worker(s) "
-        f"per process, precision {config.precision}"
-    )
-    if checkpoint is not None:
-        _restore(run, checkpoint["resume"], log)
-        run.checked_step = run.step
-    if world_size > 1:
-        run.trained = nn.parallel.DistributedDataParallel(
-            module, device_ids=[local_rank] if device.type == "cuda" else None
-        )
-    if run.is_main:
-        _prepare_out_dir(run, resumed=checkpoint is not None)
-    return run
+    return dataset, sampler, loader
 
 
 def _check_global_batch(config: TrainConfig, world_size: int) -> None:
