@@ -33,7 +33,7 @@ from c2f.data.sevenscenes import prepare_7scenes
 from c2f.data.synthetic import render_dataset
 from c2f.demo import run_demo
 from c2f.errors import C2FError
-from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, predict_images
+from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, inference_options, predict_images
 from c2f.export import check_onnx, export_onnx
 from c2f.files import write_json
 from c2f.official import convert_official, load_official
@@ -46,13 +46,36 @@ from c2f.train import train
 
 # export: the largest pose difference (m or quaternion units) onnxruntime may show against PyTorch
 EXPORT_TOLERANCE_M = 1e-3
+# export --image-size: from 16, the position branch's stride (sides of 2, 4 and 7 px gave graphs that disagree
+# with PyTorch), to 400, the positional tables' 50 cells at stride 8. --opset: 14 is the first with
+# scaled_dot_product_attention, 20 the last that torch.onnx's TorchScript exporter (c2f.export's) writes.
+EXPORT_IMAGE_SIZES, EXPORT_OPSETS = (16, 400), (14, 20)
+
+
+def _int_in(low: int, high: int | None = None):
+    """An argparse type: an integer from ``low`` to ``high`` (None: unbounded); argparse names the option."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+        if value < low or (high is not None and value > high):
+            bounds = f"at least {low}" if high is None else f"from {low} to {high}"
+            raise argparse.ArgumentTypeError(f"must be {bounds}, got {value}")
+        return value
+
+    return parse
+
+
+_positive_int, _non_negative_int = _int_in(1), _int_in(0)
 
 
 def _add_inference_options(parser) -> None:
     parser.add_argument(
         "--runtime",
         choices=RUNTIMES,
-        help="run the model compiled for this runtime (c2f.runtime; default: the PyTorch model as loaded)",
+        help="run the model compiled for this runtime, on the CPU (c2f.runtime; default: the PyTorch model as loaded)",
     )
     parser.add_argument(
         "--precision",
@@ -69,21 +92,13 @@ def _add_inference_options(parser) -> None:
     )
     parser.add_argument("--fast", action="store_true", help="shorthand for --runtime torch (BatchNorm folded)")
     parser.add_argument("--bf16", action="store_true", help="shorthand for --runtime torch --precision bf16")
+    parser.add_argument("--device", default="auto", help="auto (default: cuda if available, else cpu), cpu, cuda[:N]")
 
 
 def _inference_model(args, data_root=None) -> dict:
-    """The model options of evaluate / predict (c2f.evaluate.load_predictor's keywords)."""
-    runtime, precision = args.runtime, args.precision
-    if args.fast or args.bf16:
-        if runtime not in (None, "torch") or (args.bf16 and precision not in ("fp32", "bf16")):
-            raise C2FError("--fast and --bf16 are shorthands for --runtime torch; give one or the other")
-        runtime, precision = "torch", "bf16" if args.bf16 else precision
-    calibration = None
-    if args.calibration is not None:
-        calibration = (data_root or args.calibration.parent, args.calibration)
-    elif runtime is not None and precision == "int8":
-        raise C2FError("--precision int8 needs --calibration TRAIN.csv (training images to calibrate on)")
-    return {"runtime": runtime, "precision": precision, "calibration": calibration}
+    """The model options of evaluate / predict as c2f.evaluate.load_predictor's keywords."""
+    names = ("runtime", "precision", "calibration", "fast", "bf16", "device")
+    return inference_options(**{name: getattr(args, name) for name in names}, data_root=data_root)
 
 
 def _add_outlier_option(parser) -> None:
@@ -92,6 +107,14 @@ def _add_outlier_option(parser) -> None:
         action="store_true",
         help="drop rows whose position lies far outside their scene (default: such rows are an error)",
     )
+
+
+def _read_labels(args):
+    """``args.labels`` read as ``--drop-outliers`` asks, printing the rows it dropped."""
+    labels = read_labels(args.labels, outliers="drop" if args.drop_outliers else "error")
+    if labels.dropped_outliers:
+        print(describe_dropped(labels))
+    return labels
 
 
 def _add_set_option(parser, help_text: str) -> None:
@@ -110,14 +133,16 @@ def _add_synth(commands) -> None:
     )
     synth.add_argument("--preset", default="tiny", help="size preset: tiny, small or bench (default tiny)")
     synth.add_argument("--out", required=True, type=Path, help="output folder")
-    synth.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives byte-identical files")
-    synth.add_argument("--scenes", type=int, help="number of scenes (default: the preset's)")
-    synth.add_argument("--sequences", type=int, help="sequences per scene (default: the preset's)")
-    synth.add_argument("--frames", type=int, help="frames per sequence (default: the preset's)")
-    synth.add_argument("--width", type=int, help="image width in pixels")
-    synth.add_argument("--height", type=int, help="image height in pixels")
+    synth.add_argument("--seed", type=_non_negative_int, default=0, help="random seed; same seed, byte-identical files")
+    synth.add_argument("--scenes", type=_positive_int, help="number of scenes (default: the preset's)")
+    synth.add_argument("--sequences", type=_positive_int, help="sequences per scene, >= 2 (default: the preset's)")
+    synth.add_argument("--frames", type=_positive_int, help="frames per sequence, >= 2 (default: the preset's)")
+    synth.add_argument("--width", type=_positive_int, help="image width in pixels (8 to 4096)")
+    synth.add_argument("--height", type=_positive_int, help="image height in pixels (8 to 4096)")
     synth.add_argument(
-        "--frame-stride", type=int, help="keep every N-th pose of a longer walk (default: the preset's; tiny uses 5)"
+        "--frame-stride",
+        type=_positive_int,
+        help="keep every N-th pose of a longer walk (default: the preset's; tiny 5)",
     )
     synth.add_argument("--no-photometric", action="store_true", help="turn off exposure changes, noise and vignetting")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -174,17 +199,15 @@ def _add_cluster(commands) -> None:
         "and hemisphere-aligned orientations (Kq clusters).",
     )
     cluster.add_argument("labels", type=Path, help="labels CSV (only its 'train' rows are used)")
-    cluster.add_argument("--kx", type=int, required=True, help="position clusters per scene")
-    cluster.add_argument("--kq", type=int, required=True, help="orientation clusters per scene")
+    cluster.add_argument("--kx", type=_non_negative_int, required=True, help="position clusters per scene (0: none)")
+    cluster.add_argument("--kq", type=_non_negative_int, required=True, help="orientation clusters per scene (0: none)")
     cluster.add_argument("--out", required=True, type=Path, help="centroids file, .json or .npz")
     _add_outlier_option(cluster)
     cluster.set_defaults(run=_cluster)
 
 
 def _cluster(args) -> None:
-    labels = read_labels(args.labels, outliers="drop" if args.drop_outliers else "error")
-    if labels.dropped_outliers:
-        print(describe_dropped(labels))
+    labels = _read_labels(args)
     centroids = fit_centroids(labels, args.kx, args.kq)
     centroids.save(args.out)
     print(f"{len(centroids.scene_names)} scene(s), Kx={args.kx}, Kq={args.kq}: centroids written to {args.out}")
@@ -253,8 +276,8 @@ def _add_convert_official(commands) -> None:
     convert.add_argument("checkpoint", type=Path, help="the authors' .pth file")
     convert.add_argument("--out", required=True, type=Path, help="our checkpoint to write")
     convert.add_argument("--labels", type=Path, help="training labels to fit centroids on (never test labels)")
-    convert.add_argument("--kx", type=int, default=None, help="position clusters (default: the checkpoint's)")
-    convert.add_argument("--kq", type=int, default=None, help="orientation clusters (default: the checkpoint's)")
+    convert.add_argument("--kx", type=_non_negative_int, help="position clusters (default: the checkpoint's)")
+    convert.add_argument("--kq", type=_non_negative_int, help="orientation clusters (default: the checkpoint's)")
     _add_outlier_option(convert)
     convert.set_defaults(run=_convert_official)
 
@@ -271,9 +294,7 @@ def _convert_official(args) -> None:
                 f"{args.checkpoint}: the checkpoint has Kx={config.position_clusters}, "
                 f"Kq={config.orientation_clusters}; --kx {kx} --kq {kq} do not fit it"
             )
-        labels = read_labels(args.labels, outliers="drop" if args.drop_outliers else "error")
-        if labels.dropped_outliers:
-            print(describe_dropped(labels))
+        labels = _read_labels(args)
         if set(labels.split) - {"train"}:
             print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
         centroids = fit_centroids(labels, kx, kq)
@@ -353,11 +374,7 @@ def _add_evaluate(commands) -> None:
 
 
 def _evaluate(args) -> None:
-    labels = args.labels
-    if args.drop_outliers:
-        labels = read_labels(args.labels, outliers="drop")
-        if labels.dropped_outliers:
-            print(describe_dropped(labels))
+    labels = _read_labels(args) if args.drop_outliers else args.labels  # evaluate_checkpoint reads a path itself
     report = evaluate_checkpoint(
         args.checkpoint,
         args.data,
@@ -409,13 +426,15 @@ def _add_export(commands) -> None:
         "the CSV's folder, or to --data)",
     )
     export.add_argument("--data", type=Path, help="data root of --calibration's image paths")
-    export.add_argument("--image-size", type=int, help="square input side (default: the checkpoint's crop)")
-    export.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    export.add_argument(
+        "--image-size", type=_int_in(*EXPORT_IMAGE_SIZES), help="square input side (default: the checkpoint's crop)"
+    )
+    export.add_argument("--opset", type=_int_in(*EXPORT_OPSETS), default=17, help="ONNX opset (default 17)")
     export.set_defaults(run=_export)
 
 
 def _export(args) -> None:
-    predictor = Predictor.from_checkpoint(args.checkpoint)
+    predictor = Predictor.from_checkpoint(args.checkpoint, device="cpu")  # onnxruntime checks it on the CPU
     path = export_onnx(predictor, args.onnx, image_size=args.image_size, opset=args.opset)
     size = args.image_size or predictor.transform.crop
     difference = check_onnx(predictor.model, path, torch.randn(2, 3, size, size))
@@ -446,7 +465,7 @@ def _add_demo(commands) -> None:
         "train the tiny preset, evaluate on held-out sequences, write figures.",
     )
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
-    demo.add_argument("--seed", type=int, default=0, help="seed of the data and of training")
+    demo.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the data and of training")
     _add_set_option(demo, "override a tiny-preset setting")
     demo.set_defaults(run=_demo)
 
@@ -471,7 +490,7 @@ def _add_bench(commands) -> None:
         "the committed study; --quick: about a minute)",
     )
     parser.add_argument(
-        "--repeats", type=int, default=1, help="accuracy: seeds 0 … N-1, with the spread over seeds (default 1)"
+        "--repeats", type=_positive_int, default=1, help="accuracy: seeds 0 … N-1, and their spread (default 1)"
     )
     parser.add_argument("--out", type=Path, help="JSON file for the numbers")
     parser.add_argument(
@@ -486,7 +505,7 @@ def _add_bench(commands) -> None:
         help="accuracy: train nothing; evaluate only the runs finished in the cache (with --rows: save their rows)",
     )
     parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
-    parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--threads", type=_positive_int, help="torch threads (default: torch's choice)")
     parser.add_argument(
         "--runtime", choices=RUNTIMES, help="latency: time only this runtime in the runtimes table (default: all)"
     )
@@ -561,17 +580,6 @@ def build_parser() -> argparse.ArgumentParser:
     for add in SUBCOMMANDS:
         add(commands)
     return parser
-
-
-def _positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1 (argparse turns the error into a one-line usage error)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,6 +15,11 @@ Metrics per scene, as the paper's tables: median position error (m) and median o
 (°, ``2·acos(|⟨q̂, q⟩|)``, never NaN); plus means, scene classification accuracy and the share of
 images within the usual thresholds. ``average`` is the mean of the per-scene values (the
 paper's "average" row), not a median over all images pooled.
+
+Devices: the PyTorch model runs on ``device`` (``auto``: CUDA when available, else the CPU; see
+:func:`c2f.predictor.resolve_device`); the compiled runtimes of :mod:`c2f.runtime` run on the
+CPU only, so with a runtime ``auto`` means the CPU and any other device is an error. The report
+records the device, and its forward-pass time waits for the device (:func:`c2f.predictor.synchronize`).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError
 from c2f.files import write_json
 from c2f.geometry import orientation_error_deg, position_error
-from c2f.predictor import Predictor, unit_quaternion_pose
+from c2f.predictor import Predictor, resolve_device, synchronize, unit_quaternion_pose
 from c2f.runtime import calibration_images, compile_model
 
 TORCH_DTYPE_NAMES = {"fp32": "float32", "bf16": "bfloat16"}
@@ -142,8 +147,10 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
                 "position_cluster": batch["position_cluster"],
                 "orientation_cluster": batch["orientation_cluster"],
             }
+        synchronize(device)  # CUDA runs asynchronously: time the forward pass, not the queue before it
         start = time.perf_counter()
         outputs = model(images, **oracle)
+        synchronize(device)
         seconds += time.perf_counter() - start
         poses.append(unit_quaternion_pose(outputs["pose"]).cpu())
         scenes.append(outputs["scene"].cpu())
@@ -164,6 +171,7 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
         "ms_per_image": 1000.0 * seconds / max(count, 1),
         "batch_size": batch_size,
         "protocol": protocol,
+        "device": str(device),
     }
 
 
@@ -202,6 +210,7 @@ def evaluate_model(
     report["ms_per_image"] = predictions["ms_per_image"]
     report["batch_size"] = batch_size
     report["protocol"] = protocol
+    report["device"] = predictions["device"]
     report["predictions"] = predictions
     report["labels"] = table
     return report
@@ -220,6 +229,7 @@ def evaluate_checkpoint(
     runtime: str | None = None,
     precision: str = "fp32",
     calibration=None,
+    device="auto",
 ) -> dict:
     """Evaluate a c2f checkpoint; write ``REPORT.json`` and ``REPORT.predictions.csv`` beside it.
 
@@ -233,6 +243,7 @@ def evaluate_checkpoint(
     cluster, as the paper's c2f numbers were measured); the report records it.
     ``runtime``/``precision``/``calibration``: evaluate the model compiled by
     :func:`c2f.runtime.compile_model` (see :func:`load_predictor`); the report records them.
+    ``device``: where the PyTorch model runs (module docstring); the report records it.
     """
     check_protocol(protocol)
     if runtime not in (None, "torch") and protocol == "authors":
@@ -240,21 +251,12 @@ def evaluate_checkpoint(
             "the authors' protocol gives the model the true scene and clusters: "
             f"use the PyTorch model, not --runtime {runtime}"
         )
-    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration)
+    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration, device)
     scene_names = predictor.scene_names
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     if split is not None:
         table = table.select(split=split)
-    left_out = {}
-    if predictor.scenes:
-        trained = set(predictor.scenes)
-        left_out = {name: table.scene.count(name) for name in table.scene_names if name not in trained}
-        table = table.subset([scene in trained for scene in table.scene])
-        if len(table) == 0:
-            raise C2FError(
-                f"{table.source}: every row is of a scene the model was not trained on "
-                f"({', '.join(left_out)}; the model's scenes: {', '.join(sorted(trained))})"
-            )
+    table, left_out = _rows_of_trained_scenes(table, predictor.scenes)
     report = evaluate_model(
         predictor.model,
         data_root,
@@ -286,6 +288,22 @@ def evaluate_checkpoint(
         out_path = write_json(out_path, report)
         write_predictions(predictions, table, scene_names, out_path.with_suffix(".predictions.csv"))
     return report
+
+
+def _rows_of_trained_scenes(table: Labels, scenes) -> tuple[Labels, dict]:
+    """The rows of the scenes a run was trained on (``scenes``; empty: every scene) and, per other
+    scene, how many rows were left out."""
+    if not scenes:
+        return table, {}
+    trained = set(scenes)
+    left_out = {name: table.scene.count(name) for name in table.scene_names if name not in trained}
+    table = table.subset([scene in trained for scene in table.scene])
+    if len(table) == 0:
+        raise C2FError(
+            f"{table.source}: every row is of a scene the model was not trained on "
+            f"({', '.join(left_out)}; the model's scenes: {', '.join(sorted(trained))})"
+        )
+    return table, left_out
 
 
 def _dtype_name(dtype) -> str | None:
@@ -339,9 +357,10 @@ def format_report(report: dict) -> str:
         for m, d in RECALL_THRESHOLDS
     )
     lines.append(f"recall (all images) {recalls}")
+    device = f", {report['device']}" if report.get("device") else ""  # reports written before it was recorded
     lines.append(
         f"scene accuracy {report['scene_accuracy']:.3f}; inference {report['ms_per_image']:.1f} ms/image "
-        f"(batch {report['batch_size']}); protocol '{report.get('protocol', 'ours')}'"
+        f"(batch {report['batch_size']}{device}); protocol '{report.get('protocol', 'ours')}'"
     )
     if report.get("left_out"):
         counts = ", ".join(f"{name} {count}" for name, count in report["left_out"].items())
@@ -349,17 +368,21 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def load_predictor(checkpoint_path, dtype=None, runtime=None, precision="fp32", calibration=None) -> Predictor:
-    """:meth:`Predictor.from_checkpoint`, or with ``runtime`` its model compiled for that runtime
-    and ``precision`` (:func:`c2f.runtime.compile_model`, at the checkpoint's test crop).
+def load_predictor(
+    checkpoint_path, dtype=None, runtime=None, precision="fp32", calibration=None, device="auto"
+) -> Predictor:
+    """:meth:`Predictor.from_checkpoint` on ``device``, or with ``runtime`` its model compiled for
+    that runtime and ``precision`` (:func:`c2f.runtime.compile_model`, at the checkpoint's test crop).
 
     ``calibration`` (int8): a tensor of preprocessed training images, or a (data root, labels
     file or table) pair whose ``train`` rows give
     :data:`c2f.runtime.CALIBRATION_IMAGES` images under the checkpoint's test transform.
+    ``device``: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (module docstring: a runtime runs on the CPU).
     """
     if runtime is not None and dtype is not None:
         raise C2FError("choose --runtime/--precision or --fast/--bf16, not both")
-    predictor = Predictor.from_checkpoint(checkpoint_path, dtype)
+    device = inference_device(device, runtime)
+    predictor = Predictor.from_checkpoint(checkpoint_path, dtype, device)
     if runtime is None:
         if precision != "fp32":
             raise C2FError(f"--precision {precision} needs a --runtime (e.g. --runtime openvino)")
@@ -370,6 +393,40 @@ def load_predictor(checkpoint_path, dtype=None, runtime=None, precision="fp32", 
         predictor.model, runtime, precision, image_size=predictor.transform.crop, calibration=calibration
     )
     return Predictor(compiled, predictor.scene_names, predictor.transform, predictor.scenes, predictor.checkpoint)
+
+
+def inference_options(
+    runtime=None, precision="fp32", calibration=None, fast=False, bf16=False, data_root=None, device="auto"
+) -> dict:
+    """:func:`load_predictor`'s model keywords from the options of ``evaluate`` / ``predict``:
+    ``fast`` and ``bf16`` are shorthands for ``runtime="torch"`` (``bf16``: in bf16); ``calibration``
+    is a labels file whose image paths are relative to ``data_root`` (default: the file's folder)."""
+    if fast or bf16:
+        if runtime not in (None, "torch") or (bf16 and precision not in ("fp32", "bf16")):
+            raise C2FError("--fast and --bf16 are shorthands for --runtime torch; give one or the other")
+        runtime, precision = "torch", "bf16" if bf16 else precision
+    if calibration is not None:
+        calibration = (data_root or Path(calibration).parent, calibration)
+    elif runtime is not None and precision == "int8":
+        raise C2FError("--precision int8 needs --calibration TRAIN.csv (training images to calibrate on)")
+    return {"runtime": runtime, "precision": precision, "calibration": calibration, "device": device}
+
+
+def inference_device(device="auto", runtime=None) -> torch.device:
+    """The device a model runs on: :func:`c2f.predictor.resolve_device`'s, except that a compiled
+    ``runtime`` runs on the CPU only (:class:`c2f.runtime.CompiledModel` moves its inputs there),
+    so with one ``auto`` is the CPU and another device an error."""
+    if runtime is None:
+        return resolve_device(device)
+    if device is None or device == "auto":
+        return torch.device("cpu")
+    device = resolve_device(device)
+    if device.type != "cpu":
+        raise C2FError(
+            f"--runtime {runtime} runs on the CPU only (c2f.runtime compiles for the CPU): use --device cpu, "
+            f"or leave out --runtime (and --fast / --bf16) to run the PyTorch model on {device}"
+        )
+    return device
 
 
 def calibration_set(predictor: Predictor, data_root, labels) -> torch.Tensor:
@@ -390,10 +447,17 @@ def calibration_set(predictor: Predictor, data_root, labels) -> torch.Tensor:
 
 
 def predict_images(
-    checkpoint_path, image_paths, batch_size: int = 16, dtype=None, runtime=None, precision="fp32", calibration=None
+    checkpoint_path,
+    image_paths,
+    batch_size: int = 16,
+    dtype=None,
+    runtime=None,
+    precision="fp32",
+    calibration=None,
+    device="auto",
 ) -> list[dict]:
     """Pose and scene of image files, from the image alone: one dict per image (``image``,
     ``scene``, ``t``, ``q``; see :meth:`c2f.predictor.Predictor.predict_files`; the model
-    options as in :func:`load_predictor`)."""
-    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration)
+    options and ``device`` as in :func:`load_predictor`)."""
+    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration, device)
     return predictor.predict_files(image_paths, batch_size)

@@ -5,6 +5,11 @@
 (:func:`c2f.inference.prepare_for_inference`) and keeps the scene names, the test transform
 (the training run's resize and crop, else the paper's 256 / 224) and the training ``scenes``
 setting beside it. ``evaluate``, ``predict`` and ``export`` all start from one.
+
+Devices: :func:`resolve_device` turns ``auto`` / ``cpu`` / ``cuda`` / ``cuda:N`` into a
+``torch.device`` (``auto``: CUDA when ``torch.cuda.is_available()``, else the CPU), and a device
+this machine does not have into a one-line error. :func:`synchronize` waits for a CUDA device's
+queued work, so that a clock read after it measures the computation, not its launch.
 """
 
 from __future__ import annotations
@@ -20,6 +25,38 @@ from c2f.inference import prepare_for_inference
 from c2f.model import model_from_checkpoint
 
 DEFAULT_RESIZE, DEFAULT_CROP = 256, 224
+DEVICES = "auto, cpu, cuda or cuda:N"
+
+
+def resolve_device(device="auto") -> torch.device:
+    """``device`` (a name or a ``torch.device``; ``auto`` or None: CUDA when available, else the
+    CPU) as a ``torch.device``; a bad name or a device this machine lacks is a C2FError.
+
+    ``cuda`` gets the current CUDA device's index, so that reports name the GPU that ran."""
+    if device is None or device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise C2FError(f"unknown device '{device}': choose {DEVICES}") from None
+    if device.type == "cpu":
+        return torch.device("cpu")
+    if device.type != "cuda":
+        raise C2FError(f"device '{device}' is not supported: choose {DEVICES}")
+    if not torch.cuda.is_available():
+        raise C2FError(f"device '{device}': CUDA is not available on this machine; use --device cpu (or auto)")
+    index = torch.cuda.current_device() if device.index is None else device.index
+    if index >= torch.cuda.device_count():
+        raise C2FError(f"device '{device}': this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return torch.device("cuda", index)
+
+
+def synchronize(device) -> None:
+    """Wait until ``device`` has finished its queued work (CUDA runs asynchronously; the CPU
+    needs no wait): call it before reading a clock that times GPU work."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def unit_quaternion_pose(pose: torch.Tensor) -> torch.Tensor:
@@ -48,17 +85,18 @@ class Predictor:
         """``checkpoint``: a checkpoint file (read once) or an already-read checkpoint dict.
 
         ``dtype``: None runs the model as loaded; torch.float32 or torch.bfloat16 run
-        ``prepare_for_inference(model, dtype)``. ``device``: where the model goes (default CPU).
+        ``prepare_for_inference(model, dtype)``. ``device``: where the model goes: None (the
+        default) keeps it on the CPU, where export and the compiled runtimes (:mod:`c2f.runtime`)
+        need it; ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` as :func:`resolve_device`.
         """
+        device = torch.device("cpu") if device is None else resolve_device(device)  # a bad one before any reading
         if isinstance(checkpoint, dict):
             source = "checkpoint"
             checkpoint = upgrade(checkpoint, source)
         else:
             source = str(checkpoint)
             checkpoint = read_checkpoint(checkpoint)
-        model = model_from_checkpoint(checkpoint, source)
-        if device is not None:
-            model.to(device)
+        model = model_from_checkpoint(checkpoint, source).to(device)
         if dtype is not None:
             model = prepare_for_inference(model, dtype)
         # Converted and model-only files have no training settings: the paper's sizes.

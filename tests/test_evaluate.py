@@ -1,9 +1,14 @@
-"""Evaluation metrics against poses built with known errors, and the two evaluation protocols."""
+"""Evaluation metrics against poses built with known errors, the two evaluation protocols, and
+the device the model runs on and is timed on."""
+
+import itertools
+import math
 
 import numpy as np
 import pytest
 import torch
 
+import c2f.evaluate
 from c2f import geometry as g
 from c2f.clustering import cluster_targets, fit_centroids
 from c2f.data.dataset import PoseDataset
@@ -14,6 +19,7 @@ from c2f.evaluate import (
     RECALL_THRESHOLDS,
     evaluate_model,
     format_report,
+    inference_device,
     model_centroids,
     pose_errors,
     pose_metrics,
@@ -21,6 +27,7 @@ from c2f.evaluate import (
     recall_name,
 )
 from c2f.model import C2FMSTransformer, ModelConfig
+from c2f.predictor import synchronize
 
 
 def perturbed(true_pose, distances, angles_deg, rng):
@@ -159,3 +166,37 @@ def test_authors_protocol_equals_ours_without_clusters(mini_data):
     }
     assert reports["ours"]["scenes"] == reports["authors"]["scenes"]
     assert reports["ours"]["protocol"] == "ours"
+
+
+def test_synchronize_waits_for_a_cuda_device_and_not_for_the_cpu(monkeypatch):
+    waited = []
+    # the machine may have no GPU: the fake records what c2f asks CUDA to wait for
+    monkeypatch.setattr(torch.cuda, "synchronize", waited.append)
+    synchronize(torch.device("cpu"))
+    synchronize("cuda:1")
+    assert waited == [torch.device("cuda", 1)]
+
+
+def test_the_forward_pass_is_timed_between_two_waits_for_its_device(mini_data, monkeypatch):
+    events, ticks = [], itertools.count()
+    monkeypatch.setattr(c2f.evaluate, "synchronize", lambda device: events.append(f"wait {device}"))
+    # a clock that moves one second per reading, so that the mean time per image is known
+    monkeypatch.setattr(c2f.evaluate.time, "perf_counter", lambda: events.append("clock") or float(next(ticks)))
+    model = small_model(2)
+    model.register_forward_pre_hook(lambda module, args: events.append("forward"))
+    labels = read_labels(mini_data / "test.csv")
+    dataset = PoseDataset(labels, mini_data, train=False, scene_names=labels.scene_names, resize=48, crop=48)
+    predictions = predict_dataset(model, dataset, batch_size=3)
+    batches = math.ceil(len(dataset) / 3)
+    assert events == ["wait cpu", "clock", "forward", "wait cpu", "clock"] * batches
+    assert predictions["ms_per_image"] == pytest.approx(1000.0 * batches / len(dataset))
+    assert predictions["device"] == "cpu"
+
+
+def test_a_compiled_runtime_runs_on_the_cpu(monkeypatch):
+    assert inference_device("auto", "openvino") == inference_device("cpu", "torch") == torch.device("cpu")
+    # as on a machine with a GPU (what is tested is the choice made with the device resolve_device gives)
+    monkeypatch.setattr(c2f.evaluate, "resolve_device", lambda device: torch.device("cuda", 0))
+    assert inference_device("cuda") == torch.device("cuda", 0)
+    with pytest.raises(C2FError, match="--runtime onnxruntime runs on the CPU only.*--device cpu"):
+        inference_device("cuda", "onnxruntime")

@@ -14,7 +14,7 @@ from c2f.errors import C2FError
 from c2f.evaluate import evaluate_checkpoint, predict_images
 from c2f.export import export_onnx
 from c2f.inference import PreparedModel
-from c2f.predictor import Predictor
+from c2f.predictor import Predictor, resolve_device
 
 SIZE = 48  # the mini data's images are 64×48
 
@@ -141,3 +141,23 @@ def test_unreadable_images_are_user_errors(model_and_scenes, tmp_path):
     (tmp_path / "not_an_image.png").write_bytes(b"nothing")
     with pytest.raises(C2FError, match="not_an_image.png: missing or not a readable image"):
         predictor.predict_files([tmp_path / "not_an_image.png"])
+
+
+def test_devices_resolve_and_a_missing_one_is_a_user_error(model_and_scenes, tmp_path):
+    gpu = torch.cuda.is_available()
+    expected = torch.device("cuda", torch.cuda.current_device()) if gpu else torch.device("cpu")
+    assert resolve_device("auto") == resolve_device(None) == expected
+    assert resolve_device("cpu") == resolve_device(torch.device("cpu")) == torch.device("cpu")
+    for name, message in (("gpu", "unknown device 'gpu'"), ("cuda:x", "unknown device"), ("meta", "not supported")):
+        with pytest.raises(C2FError, match=message):
+            resolve_device(name)
+    with pytest.raises(C2FError, match="device 'cuda:99': .*CUDA"):
+        resolve_device("cuda:99")
+    if not gpu:
+        with pytest.raises(C2FError, match="CUDA is not available on this machine"):
+            resolve_device("cuda")
+    # the device is checked before the checkpoint is read
+    with pytest.raises(C2FError, match="unknown device"):
+        Predictor.from_checkpoint(tmp_path / "absent.pt", device="gpu")
+    model, scene_names = model_and_scenes
+    assert Predictor.from_checkpoint(make_checkpoint(model, scene_names), device="auto").device == expected
