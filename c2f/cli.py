@@ -2,7 +2,9 @@
 
 A :class:`c2f.errors.C2FError` (bad path, bad file, bad option value) is printed as one line
 ``c2f: error: ...`` and the exit code is 2, without a traceback. Each subcommand's arguments
-are declared by one ``_add_NAME`` function, next to the ``_NAME`` function that runs it.
+are declared by one ``_add_NAME`` function, next to the ``_NAME`` function that runs it: the
+data commands in :mod:`c2f.cli_data`, the options several commands share in :mod:`c2f.cli_options`,
+the models' and benchmarks' commands here.
 """
 
 from __future__ import annotations
@@ -12,28 +14,27 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from c2f import bench
 from c2f.bench_runtimes import QUICK_RUNTIMES, format_runtimes, reference_set, runtime_study
 from c2f.checkpoint import load_file
-from c2f.clustering import fit_centroids, quantisation_error
-from c2f.config import apply_overrides, load_preset
-from c2f.data.cambridge import prepare_cambridge
-from c2f.data.labels import (
-    describe_dropped,
-    describe_outliers,
-    find_pose_outliers,
-    format_scene_summary,
-    read_labels,
-    write_labels,
+from c2f.cli_data import DATA_COMMANDS
+from c2f.cli_options import (
+    add_inference_options,
+    add_outlier_option,
+    add_set_option,
+    inference_model,
+    int_in,
+    labels_from_args,
+    non_negative_int,
+    positive_int,
 )
-from c2f.data.sevenscenes import prepare_7scenes
-from c2f.data.synthetic import render_dataset
+from c2f.clustering import fit_centroids
+from c2f.config import apply_overrides, load_preset
 from c2f.demo import run_demo
 from c2f.errors import C2FError
-from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, inference_options, predict_images
+from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, predict_images
 from c2f.export import check_onnx, export_onnx
 from c2f.files import write_json
 from c2f.official import convert_official, load_official
@@ -42,225 +43,12 @@ from c2f.runtime import PRECISIONS, RUNTIMES, export_openvino
 from c2f.study import format_accuracy, run_accuracy
 from c2f.train import train
 
-# ---------------------------------------------------------------------- shared options
-
 # export: the largest pose difference (m or quaternion units) onnxruntime may show against PyTorch
 EXPORT_TOLERANCE_M = 1e-3
 # export --image-size: from 16, the position branch's stride (sides of 2, 4 and 7 px gave graphs that disagree
 # with PyTorch), to 400, the positional tables' 50 cells at stride 8. --opset: 14 is the first with
 # scaled_dot_product_attention, 20 the last that torch.onnx's TorchScript exporter (c2f.export's) writes.
 EXPORT_IMAGE_SIZES, EXPORT_OPSETS = (16, 400), (14, 20)
-
-
-def _int_in(low: int, high: int | None = None):
-    """An argparse type: an integer from ``low`` to ``high`` (None: unbounded); argparse names the option."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-        if value < low or (high is not None and value > high):
-            bounds = f"at least {low}" if high is None else f"from {low} to {high}"
-            raise argparse.ArgumentTypeError(f"must be {bounds}, got {value}")
-        return value
-
-    return parse
-
-
-_positive_int, _non_negative_int = _int_in(1), _int_in(0)
-
-
-def _add_inference_options(parser) -> None:
-    parser.add_argument(
-        "--runtime",
-        choices=RUNTIMES,
-        help="run the model compiled for this runtime, on the CPU (c2f.runtime; default: the PyTorch model as loaded)",
-    )
-    parser.add_argument(
-        "--precision",
-        choices=PRECISIONS,
-        default="fp32",
-        help="with --runtime: fp32 (default), bf16 (native bf16 CPUs and GPUs) or int8 (openvino, NNCF; "
-        "needs --calibration)",
-    )
-    parser.add_argument(
-        "--calibration",
-        type=Path,
-        help="int8: a labels CSV whose train rows calibrate the quantiser (image paths relative to --data, "
-        "or to the CSV's folder for predict)",
-    )
-    parser.add_argument("--fast", action="store_true", help="shorthand for --runtime torch (BatchNorm folded)")
-    parser.add_argument("--bf16", action="store_true", help="shorthand for --runtime torch --precision bf16")
-    parser.add_argument("--device", default="auto", help="auto (default: cuda if available, else cpu), cpu, cuda[:N]")
-
-
-def _inference_model(args, data_root=None) -> dict:
-    """The model options of evaluate / predict as c2f.evaluate.load_predictor's keywords."""
-    names = ("runtime", "precision", "calibration", "fast", "bf16", "device")
-    return inference_options(**{name: getattr(args, name) for name in names}, data_root=data_root)
-
-
-def _add_outlier_option(parser) -> None:
-    parser.add_argument(
-        "--drop-outliers",
-        action="store_true",
-        help="drop rows whose position lies far outside their scene (default: such rows are an error)",
-    )
-
-
-def _read_labels(args):
-    """``args.labels`` read as ``--drop-outliers`` asks, printing the rows it dropped."""
-    labels = read_labels(args.labels, outliers="drop" if args.drop_outliers else "error")
-    if labels.dropped_outliers:
-        print(describe_dropped(labels))
-    return labels
-
-
-def _add_set_option(parser, help_text: str) -> None:
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help=help_text)
-
-
-# ---------------------------------------------------------------------- data
-
-
-def _add_synth(commands) -> None:
-    synth = commands.add_parser(
-        "synth",
-        help="render the synthetic multi-scene data set (7-Scenes layout)",
-        description="Render posed images of several synthetic scenes in the 7-Scenes layout, "
-        "with train.csv / test.csv labels.",
-    )
-    synth.add_argument("--preset", default="tiny", help="size preset: tiny, small or bench (default tiny)")
-    synth.add_argument("--out", required=True, type=Path, help="output folder")
-    synth.add_argument("--seed", type=_non_negative_int, default=0, help="random seed; same seed, byte-identical files")
-    synth.add_argument("--scenes", type=_positive_int, help="number of scenes (default: the preset's)")
-    synth.add_argument("--sequences", type=_positive_int, help="sequences per scene, >= 2 (default: the preset's)")
-    synth.add_argument("--frames", type=_positive_int, help="frames per sequence, >= 2 (default: the preset's)")
-    synth.add_argument("--width", type=_positive_int, help="image width in pixels (8 to 4096)")
-    synth.add_argument("--height", type=_positive_int, help="image height in pixels (8 to 4096)")
-    synth.add_argument(
-        "--frame-stride",
-        type=_positive_int,
-        help="keep every N-th pose of a longer walk (default: the preset's; tiny 5)",
-    )
-    synth.add_argument("--no-photometric", action="store_true", help="turn off exposure changes, noise and vignetting")
-    synth.add_argument("--quiet", action="store_true", help="no progress bar")
-    synth.set_defaults(run=_synth)
-
-
-def _synth(args) -> None:
-    out = render_dataset(
-        args.out,
-        preset=args.preset,
-        seed=args.seed,
-        num_scenes=args.scenes,
-        sequences=args.sequences,
-        frames=args.frames,
-        width=args.width,
-        height=args.height,
-        photometric=False if args.no_photometric else None,
-        progress=not args.quiet,
-        frame_stride=args.frame_stride,
-    )
-    print(f"rendered {args.preset} (seed {args.seed}) into {out}; labels: {out / 'train.csv'}, {out / 'test.csv'}")
-
-
-def _add_prepare(commands) -> None:
-    prepare = commands.add_parser(
-        "prepare",
-        help="raw 7-Scenes or Cambridge Landmarks folder -> labels CSV",
-        description="Write the authors' labels CSV (scene,split,seq,img_path,t1..t3,q1..q4) "
-        "from a raw data set folder.",
-    )
-    prepare.add_argument("dataset", choices=["7scenes", "cambridge"], help="layout of ROOT")
-    prepare.add_argument("root", type=Path, help="the data set folder (one sub-folder per scene)")
-    prepare.add_argument("--out", required=True, type=Path, help="labels CSV to write")
-    prepare.add_argument("--scenes", nargs="+", help="only these scenes (default: every scene folder)")
-    prepare.set_defaults(run=_prepare)
-
-
-def _prepare(args) -> None:
-    prepare = prepare_7scenes if args.dataset == "7scenes" else prepare_cambridge
-    labels = prepare(args.root, scenes=args.scenes)
-    write_labels(labels, args.out)
-    counts = {split: labels.split.count(split) for split in sorted(set(labels.split))}
-    print(
-        f"wrote {len(labels)} rows ({', '.join(f'{n} {s}' for s, n in counts.items())}) "
-        f"for {len(labels.scene_names)} scene(s) {', '.join(labels.scene_names)} to {args.out}"
-    )
-
-
-def _add_cluster(commands) -> None:
-    cluster = commands.add_parser(
-        "cluster",
-        help="per-scene k-means centroids of the training rows",
-        description="Fit one k-means per scene on the training positions (Kx clusters) "
-        "and hemisphere-aligned orientations (Kq clusters).",
-    )
-    cluster.add_argument("labels", type=Path, help="labels CSV (only its 'train' rows are used)")
-    cluster.add_argument("--kx", type=_non_negative_int, required=True, help="position clusters per scene (0: none)")
-    cluster.add_argument("--kq", type=_non_negative_int, required=True, help="orientation clusters per scene (0: none)")
-    cluster.add_argument("--out", required=True, type=Path, help="centroids file, .json or .npz")
-    _add_outlier_option(cluster)
-    cluster.set_defaults(run=_cluster)
-
-
-def _cluster(args) -> None:
-    labels = _read_labels(args)
-    centroids = fit_centroids(labels, args.kx, args.kq)
-    centroids.save(args.out)
-    print(f"{len(centroids.scene_names)} scene(s), Kx={args.kx}, Kq={args.kq}: centroids written to {args.out}")
-    if args.kx and args.kq:
-        train_rows = labels.select(split="train")
-        position, orientation = quantisation_error(train_rows, centroids)
-        scene_ids = train_rows.scene_ids(centroids.scene_names)
-        print(f"{'scene':<24}{'rows':>7}{'median m to centroid':>24}{'median deg':>12}")
-        for s, name in enumerate(centroids.scene_names):
-            rows = scene_ids == s
-            print(
-                f"{name:<24}{int(rows.sum()):>7}{np.median(position[rows]):>24.3f}{np.median(orientation[rows]):>12.2f}"
-            )
-
-
-def _add_inspect(commands) -> None:
-    inspect = commands.add_parser(
-        "inspect",
-        help="per-scene summary of labels files, and their checks",
-        description="Print rows per split, position extent, raw quaternion norms and "
-        "w < 0 counts per scene, then the checks of reading (pose outliers "
-        "included). A bad file exits with code 2.",
-    )
-    inspect.add_argument("labels", nargs="+", type=Path, help="labels CSV file(s)")
-    inspect.set_defaults(run=_inspect)
-
-
-def _inspect(args) -> None:
-    errors = []
-    for path in args.labels:
-        try:
-            labels = read_labels(path, outliers="keep")
-        except C2FError as error:
-            print(f"{path}: cannot be read (see the error below)\n")
-            errors.append(str(error))
-            continue
-        print(format_scene_summary(labels))
-        outliers = find_pose_outliers(labels)
-        if outliers:
-            print(f"{len(outliers)} pose outlier(s):")
-            for o in outliers:
-                print(
-                    f"  line {o.line}  {o.scene}  {o.img_path}  {o.distance:.4g} m from the scene's median "
-                    f"position (threshold {o.threshold:.1f} m)"
-                )
-            errors.append(describe_outliers(labels.source, outliers))
-        else:
-            print("no pose outliers")
-        print()
-    if len(errors) == 1:
-        raise C2FError(errors[0])
-    if errors:
-        raise C2FError(f"{len(errors)} of {len(args.labels)} labels files are bad: " + " | ".join(errors))
 
 
 # ---------------------------------------------------------------------- models
@@ -276,9 +64,9 @@ def _add_convert_official(commands) -> None:
     convert.add_argument("checkpoint", type=Path, help="the authors' .pth file")
     convert.add_argument("--out", required=True, type=Path, help="our checkpoint to write")
     convert.add_argument("--labels", type=Path, help="training labels to fit centroids on (never test labels)")
-    convert.add_argument("--kx", type=_non_negative_int, help="position clusters (default: the checkpoint's)")
-    convert.add_argument("--kq", type=_non_negative_int, help="orientation clusters (default: the checkpoint's)")
-    _add_outlier_option(convert)
+    convert.add_argument("--kx", type=non_negative_int, help="position clusters (default: the checkpoint's)")
+    convert.add_argument("--kq", type=non_negative_int, help="orientation clusters (default: the checkpoint's)")
+    add_outlier_option(convert)
     convert.set_defaults(run=_convert_official)
 
 
@@ -294,7 +82,7 @@ def _convert_official(args) -> None:
                 f"{args.checkpoint}: the checkpoint has Kx={config.position_clusters}, "
                 f"Kq={config.orientation_clusters}; --kx {kx} --kq {kq} do not fit it"
             )
-        labels = _read_labels(args)
+        labels = labels_from_args(args)
         if set(labels.split) - {"train"}:
             print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
         centroids = fit_centroids(labels, kx, kq)
@@ -329,10 +117,10 @@ def _add_train(commands) -> None:
         "--val", type=Path, help="labels CSV for periodic validation (see --set validate_every=N)"
     )
     train_parser.add_argument("--out", required=True, type=Path, help="run folder: last.pt, metrics.jsonl, config.json")
-    _add_set_option(train_parser, "override a setting, e.g. --set epochs=5 --set model.d_model=128 (repeatable)")
+    add_set_option(train_parser, "override a setting, e.g. --set epochs=5 --set model.d_model=128 (repeatable)")
     train_parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
     train_parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _add_outlier_option(train_parser)
+    add_outlier_option(train_parser)
     train_parser.set_defaults(run=_train)
 
 
@@ -359,7 +147,7 @@ def _add_evaluate(commands) -> None:
     evaluate.add_argument("--labels", required=True, type=Path, help="labels CSV to evaluate (all rows unless --split)")
     evaluate.add_argument("--split", choices=["train", "val", "test"], help="only rows of this split")
     evaluate.add_argument("--out", type=Path, help="REPORT.json to write (per-image predictions go beside it)")
-    evaluate.add_argument("--batch-size", type=_positive_int, default=32, help="images per forward pass (default 32)")
+    evaluate.add_argument("--batch-size", type=positive_int, default=32, help="images per forward pass (default 32)")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
     evaluate.add_argument(
         "--protocol",
@@ -368,13 +156,13 @@ def _add_evaluate(commands) -> None:
         help="ours (default): the image alone; authors: as the authors' test code, the true scene's "
         "centroids and the true pose's cluster (how the paper's c2f numbers were measured)",
     )
-    _add_inference_options(evaluate)
-    _add_outlier_option(evaluate)
+    add_inference_options(evaluate)
+    add_outlier_option(evaluate)
     evaluate.set_defaults(run=_evaluate)
 
 
 def _evaluate(args) -> None:
-    labels = _read_labels(args) if args.drop_outliers else args.labels  # evaluate_checkpoint reads a path itself
+    labels = labels_from_args(args) if args.drop_outliers else args.labels  # evaluate_checkpoint reads a path itself
     report = evaluate_checkpoint(
         args.checkpoint,
         args.data,
@@ -384,7 +172,7 @@ def _evaluate(args) -> None:
         split=args.split,
         progress=not args.no_progress,
         protocol=args.protocol,
-        **_inference_model(args, args.data),
+        **inference_model(args, args.data),
     )
     print(format_report(report))
     if args.out:
@@ -399,12 +187,12 @@ def _add_predict(commands) -> None:
     )
     predict.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
     predict.add_argument("images", nargs="+", type=Path, help="image files")
-    _add_inference_options(predict)
+    add_inference_options(predict)
     predict.set_defaults(run=_predict)
 
 
 def _predict(args) -> None:
-    for result in predict_images(args.checkpoint, args.images, **_inference_model(args)):
+    for result in predict_images(args.checkpoint, args.images, **inference_model(args)):
         print(json.dumps(result))
 
 
@@ -427,9 +215,9 @@ def _add_export(commands) -> None:
     )
     export.add_argument("--data", type=Path, help="data root of --calibration's image paths")
     export.add_argument(
-        "--image-size", type=_int_in(*EXPORT_IMAGE_SIZES), help="square input side (default: the checkpoint's crop)"
+        "--image-size", type=int_in(*EXPORT_IMAGE_SIZES), help="square input side (default: the checkpoint's crop)"
     )
-    export.add_argument("--opset", type=_int_in(*EXPORT_OPSETS), default=17, help="ONNX opset (default 17)")
+    export.add_argument("--opset", type=int_in(*EXPORT_OPSETS), default=17, help="ONNX opset (default 17)")
     export.set_defaults(run=_export)
 
 
@@ -465,8 +253,8 @@ def _add_demo(commands) -> None:
         "train the tiny preset, evaluate on held-out sequences, write figures.",
     )
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
-    demo.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the data and of training")
-    _add_set_option(demo, "override a tiny-preset setting")
+    demo.add_argument("--seed", type=non_negative_int, default=0, help="seed of the data and of training")
+    add_set_option(demo, "override a tiny-preset setting")
     demo.set_defaults(run=_demo)
 
 
@@ -490,7 +278,7 @@ def _add_bench(commands) -> None:
         "the committed study; --quick: about a minute)",
     )
     parser.add_argument(
-        "--repeats", type=_positive_int, default=1, help="accuracy: seeds 0 … N-1, and their spread (default 1)"
+        "--repeats", type=positive_int, default=1, help="accuracy: seeds 0 … N-1, and their spread (default 1)"
     )
     parser.add_argument("--out", type=Path, help="JSON file for the numbers")
     parser.add_argument(
@@ -505,7 +293,7 @@ def _add_bench(commands) -> None:
         help="accuracy: train nothing; evaluate only the runs finished in the cache (with --rows: save their rows)",
     )
     parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
-    parser.add_argument("--threads", type=_positive_int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
     parser.add_argument(
         "--runtime", choices=RUNTIMES, help="latency: time only this runtime in the runtimes table (default: all)"
     )
@@ -558,13 +346,10 @@ def _bench(args) -> None:
 # ---------------------------------------------------------------------- entry point
 
 SUBCOMMANDS = (
-    _add_synth,
-    _add_prepare,
-    _add_cluster,
+    *DATA_COMMANDS,
     _add_convert_official,
     _add_train,
     _add_evaluate,
-    _add_inspect,
     _add_predict,
     _add_demo,
     _add_bench,

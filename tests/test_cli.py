@@ -9,6 +9,7 @@ from conftest import REPO_ROOT, run_cli
 COMMANDS = [
     "synth",
     "prepare",
+    "reconstruct",
     "cluster",
     "convert-official",
     "train",

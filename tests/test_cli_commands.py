@@ -20,7 +20,7 @@ from c2f.cli import EXPORT_TOLERANCE_M
 from c2f.clustering import fit_centroids
 from c2f.config import TrainConfig
 from c2f.data.labels import Labels, read_labels, write_labels
-from c2f.data.synthetic import SYNTH_PRESETS
+from c2f.data.synthetic import SYNTH_PRESETS, render_dataset
 from c2f.official import load_official
 from c2f.predictor import Predictor
 
@@ -210,3 +210,32 @@ def test_convert_official_with_labels_fits_their_centroids(official, tmp_path):
         "convert-official", OFFICIAL, "--out", tmp_path / "k.pt", "--labels", tmp_path / "train.csv", "--kx", 3
     )
     one_line_error(mismatch, "the checkpoint has Kx=2, Kq=2; --kx 3 --kq 2 do not fit it")
+
+
+@pytest.mark.slow
+def test_reconstruct_then_prepare_colmap_give_labels_that_name_every_image(tmp_path):
+    """The two commands of 'your own scene', chained as a user would: a rendered walk stands in
+    for the photos; every frame ends up in the labels or in the list of unregistered ones."""
+    data = render_dataset(tmp_path / "data", preset="tiny", seed=0, num_scenes=1, sequences=2, frames=20)
+    scene = next(path for path in sorted(data.iterdir()) if path.is_dir())
+    model = tmp_path / "model"
+    made = run_cli(
+        "reconstruct", scene, "--out", model, "--camera", data / "camera.json", "--matcher", "exhaustive",
+        "--pattern", "*/*.color.png", "--min-inliers", "30", "15", "--quiet",
+    )  # fmt: skip
+    assert made.returncode == 0, made.stderr
+    registered = int(made.stdout.split(" of ")[0].split()[-1])
+    labels_csv = tmp_path / "labels.csv"
+    prepared = run_cli(
+        "prepare", "colmap", model, "--images", scene, "--scene", scene.name, "--test-every", "4",
+        "--pattern", "*/*.color.png", "--out", labels_csv,
+    )  # fmt: skip
+    assert prepared.returncode == 0, prepared.stderr
+    labels = read_labels(labels_csv)
+    assert len(labels) == registered and labels.scene_names == [scene.name]
+    assert labels.split.count("test") == -(-registered // 4)  # rows 0, 4, 8, ... of the name order
+    assert f"{registered} of 40 images registered" in prepared.stdout
+    if registered < 40:  # never silently dropped: counted and named
+        assert f"{40 - registered} image(s) under {scene} not registered" in prepared.stdout
+    assert "model units (up to scale)" in prepared.stdout
+    assert all((data / path).is_file() for path in labels.img_path)  # train --data DATA finds every image
