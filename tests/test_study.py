@@ -291,7 +291,7 @@ def test_bench_accuracy_rejects_a_bad_repeat_count():
         text=True,
         timeout=120,
     )
-    assert result.returncode == 2 and "--repeats must be at least 1" in result.stderr
+    assert result.returncode == 2 and "argument --repeats: must be at least 1, got 0" in result.stderr
 
 
 def test_saved_rows_are_read_back_instead_of_recomputed(tmp_path, monkeypatch):
