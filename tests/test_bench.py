@@ -68,6 +68,7 @@ def test_pose_difference_is_zero_for_float32_and_matches_its_own_definition():
     assert difference["max_orientation_deg_unchanged"] <= difference["max_orientation_deg"]
 
 
+@pytest.mark.slow
 def test_quick_latency_study_has_every_field_for_every_row(tmp_path):
     study = run_latency(out=tmp_path / "latency.json", quick=True, threads=2, log=None)
     saved = json.loads((tmp_path / "latency.json").read_text())

@@ -25,6 +25,8 @@ from types import SimpleNamespace
 import pytest
 from conftest import REPO_ROOT
 
+pytestmark = pytest.mark.slow  # a JupyterLab and a browser: minutes
+
 sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
 
 NOTEBOOKS = ["02_centroid_clustering.ipynb", "06_attention_visualization.ipynb"]

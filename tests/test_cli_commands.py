@@ -97,6 +97,7 @@ def test_a_device_this_machine_lacks_is_a_one_line_error(command, device, checkp
 # ---------------------------------------------------------------------- demo
 
 
+@pytest.mark.slow
 def test_demo_trains_evaluates_and_plots_once_per_run_folder(tmp_path, monkeypatch):
     # A smaller synthetic preset than 'tiny', rendered into this test's cache: the demo's steps in seconds.
     monkeypatch.setitem(
@@ -188,6 +189,7 @@ def test_convert_official_without_labels_keeps_the_weights_and_no_centroids(offi
     assert not (tmp_path / "k.pt").exists()
 
 
+@pytest.mark.slow
 def test_convert_official_with_labels_fits_their_centroids(official, tmp_path):
     folder = REFERENCE / "labels"
     if not folder.is_dir():

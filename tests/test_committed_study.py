@@ -38,6 +38,7 @@ def test_the_committed_study_has_every_row_on_its_seeds_and_both_protocols(commi
     assert [r["steps"] for r in committed["runs"]["c2f_k4"]] == [r["steps"] for r in base]
 
 
+@pytest.mark.slow
 def test_the_committed_claims_follow_from_the_committed_errors(committed):
     recomputed = claims_table(committed)
     assert [row["key"] for row in recomputed] == [row["key"] for row in committed["claims"]]

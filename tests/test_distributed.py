@@ -81,6 +81,7 @@ def one_process(mini_data, tmp_path_factory):
     return {"root": root, "final": final, "update": update, "losses": logged_losses(root / "run")}
 
 
+@pytest.mark.slow
 def test_two_processes_land_a_hundred_times_closer_to_one_process_than_an_update(mini_data, one_process, tmp_path):
     result = launch(mini_data, tmp_path / "two", "--settings", *SETTINGS, processes=2)
     assert result.returncode == 0, result.stderr[-3000:]
@@ -94,6 +95,7 @@ def test_two_processes_land_a_hundred_times_closer_to_one_process_than_an_update
     assert "2 process(es) on cpu: global batch 4 = 2 × 2 per process" in result.stdout
 
 
+@pytest.mark.slow
 def test_the_closeness_test_fails_a_run_without_gradient_averaging(mini_data, one_process, tmp_path):
     result = launch(mini_data, tmp_path / "broken", "--no-averaging", "--settings", *SETTINGS, processes=2)
     assert result.returncode == 0, result.stderr[-3000:]
@@ -101,6 +103,7 @@ def test_the_closeness_test_fails_a_run_without_gradient_averaging(mini_data, on
     assert gap > one_process["update"] / 100, (gap, one_process["update"])  # the test above would fail it
 
 
+@pytest.mark.slow
 def test_resuming_on_two_nodes_continues_a_one_process_run_exactly(mini_data, one_process, tmp_path):
     """Two torchrun launches with one rendezvous (``--nnodes 2``) resume the one-process run's
     step-4 checkpoint. Node 1's ``--out`` does not exist: rank 0 reads the checkpoint and sends it."""
@@ -127,6 +130,7 @@ def test_resuming_on_two_nodes_continues_a_one_process_run_exactly(mini_data, on
     assert "resuming a run of 1 process(es) with 2" in outputs[0][0].decode()
 
 
+@pytest.mark.slow
 def test_an_unreadable_image_on_one_process_stops_every_process(mini_data, tmp_path):
     """Launched without torchrun (whose agent would kill the survivors): without the all-reduced
     failure flag the healthy process would wait in the gradient all-reduce until the timeout."""

@@ -47,6 +47,7 @@ def test_onnx_matches_pytorch_at_any_batch_size(exported, batch):
     assert check_onnx(model, path, images) < 1e-4
 
 
+@pytest.mark.slow
 def test_export_of_a_checkpoint_reads_its_crop(tmp_path):
     model = small_model(position_clusters=0, orientation_clusters=3)
     # a training checkpoint keeps its settings, the crop among them, under "train_config"
@@ -73,6 +74,7 @@ def test_missing_files_are_user_errors(tmp_path):
         onnx_predict(tmp_path / "bad.onnx", np.zeros((1, 3, 8, 8), np.float32))
 
 
+@pytest.mark.slow
 def test_export_of_a_predictor_uses_its_model_and_crop(tmp_path):
     model = small_model()
     checkpoint = make_checkpoint(model, train_config=TrainConfig(resize=IMAGE_SIZE, crop=IMAGE_SIZE).to_dict())

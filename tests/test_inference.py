@@ -165,6 +165,7 @@ def test_bf16_pose_is_within_a_centimetre_and_half_a_degree_on_the_trained_tiny_
     assert fp32["max_position_m"] < 1e-5 and fp32["selection_changes"] == 0
 
 
+@pytest.mark.slow
 def test_the_wrapper_holds_the_policy_and_composes_the_models_stages():
     model = model_with_batch_statistics()
     prepared = prepare_for_inference(model, torch.bfloat16)

@@ -76,6 +76,7 @@ def test_a_prepared_predictor_gives_the_same_poses(model_and_scenes):
     assert torch.equal(got["scene"], expected["scene"])
 
 
+@pytest.mark.slow
 def test_every_command_reads_the_checkpoint_once(model_and_scenes, mini_data, tmp_path, reads, capsys):
     model, scene_names = model_and_scenes
     path = tmp_path / "model.pt"

@@ -351,7 +351,7 @@ def test_huge_but_finite_quaternions_read_back_as_unit_quaternions(labels, scale
             labels.scene, labels.split, labels.seq, labels.img_path, labels.position, labels.orientation * scale, "huge"
         )
         back = read_labels(write_labels(huge, Path(folder) / "labels.csv"), outliers="keep")
-    assert np.all(np.isfinite(back.quaternion_norm)) and np.all(back.quaternion_norm > 1e149)
+    np.testing.assert_allclose(back.quaternion_norm, np.linalg.norm(labels.orientation, axis=1) * scale, rtol=1e-12)
     unit = labels.orientation / np.linalg.norm(labels.orientation, axis=1, keepdims=True)
     np.testing.assert_allclose(back.orientation, unit, rtol=0, atol=1e-12)  # not zeros
 

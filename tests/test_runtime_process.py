@@ -11,8 +11,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 CHILD_PROCESS = "C2F_RUNTIME_TESTS_CHILD"  # set in the child: tests/test_runtime.py runs only there
 RUNTIME_TESTS = Path(__file__).with_name("test_runtime.py")
+pytestmark = pytest.mark.slow  # a few minutes: it may train the tiny model first
 
 
 def test_the_runtime_tests_pass_in_a_process_of_their_own():

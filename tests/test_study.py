@@ -144,6 +144,7 @@ def test_retrieval_neighbours_and_interpolation_match_independent_arithmetic():
     assert crossed > 0, "no query had a neighbour of another scene: the scene restriction went untested"
 
 
+@pytest.mark.slow
 def test_transformer_training_lowers_the_error_with_and_without_clusters(mini_data, tmp_path):
     for clusters in (0, 2):
         errors = []
@@ -187,6 +188,7 @@ def quick_study(tmp_path_factory):
     return study, json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_quick_study_fills_every_row_and_column(quick_study):
     study, saved = quick_study
     assert saved["methods"] == list(METHODS) and saved["seeds"] == [0, 1] and saved["quick"] is True
@@ -294,6 +296,7 @@ def test_bench_accuracy_rejects_a_bad_repeat_count():
     assert result.returncode == 2 and "argument --repeats: must be at least 1, got 0" in result.stderr
 
 
+@pytest.mark.slow
 def test_saved_rows_are_read_back_instead_of_recomputed(tmp_path, monkeypatch):
     import c2f.study as study_module
 

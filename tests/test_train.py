@@ -115,6 +115,7 @@ def run_training(args, env=None):
     )
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_mid_epoch_gives_the_same_weights(mini_data, tmp_path):
     overrides = tiny_overrides(epochs=2, checkpoint_every=3, deterministic=True)
     whole = run_training([mini_data, tmp_path / "whole", -1, "fresh", *overrides])
@@ -389,6 +390,7 @@ def test_runtime_only_settings_may_change_on_resume(mini_data, tmp_path):
     assert not any("ignoring changed" in line for line in lines)
 
 
+@pytest.mark.slow
 def test_loader_workers_change_no_weight(mini_data, tmp_path):
     """Each sample's augmentation comes from its own seed, not from a worker's RNG."""
     runs = {}
@@ -402,6 +404,7 @@ def test_loader_workers_change_no_weight(mini_data, tmp_path):
         assert torch.equal(value, runs[2]["model"][key]), key
 
 
+@pytest.mark.slow
 def test_bf16_runs_the_model_under_autocast_and_the_loss_in_fp32(mini_data, tmp_path):
     from c2f.data.dataset import PoseDataset
     from c2f.loss import C2FLoss
