@@ -38,6 +38,7 @@ from c2f.inference import bf16_supported, prepare_for_inference
 from c2f.loss import C2FLoss
 from c2f.model import C2FMSTransformer
 from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer
+from c2f.predictor import resolve_device, synchronize
 
 PAPER_SIZE_MB = {2: 40.8, 6: 74.6}
 SCENE_COUNTS = (1, 4, 7, 10, 100, 500, 1000)
@@ -143,13 +144,11 @@ def forward_flops(model, images) -> int:
 
 def median_forward_seconds(model, images, repeats: int = 10, warmup: int = 3) -> float:
     """Median wall time of ``model(images)`` in inference mode."""
-    device_type = images.device.type
 
     def once():
         with torch.inference_mode():
             model(images)
-        if device_type == "cuda":
-            torch.cuda.synchronize()
+        synchronize(images.device)
 
     for _ in range(warmup):
         once()
@@ -375,8 +374,7 @@ def train_throughput(
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        if device.type == "cuda":
-            torch.cuda.synchronize()
+        synchronize(device)
         return loss
 
     batches = [batch() for _ in range(warmup + steps)]
@@ -400,12 +398,13 @@ def train_study(
     model_overrides=None,
     attention_dropouts=(None, 0.0),
     log=print,
+    device="cpu",
 ) -> dict:
     """Training throughput (images/s, seconds per step) in fp32 and, where supported, bf16
     autocast, per preset and per attention-dropout setting (None: the preset's, i.e. the
-    paper's; 0.0: off, which lets the fused attention kernel run in training)."""
+    paper's; 0.0: off, which lets the fused attention kernel run in training), on ``device``."""
     if bf16 is None:
-        bf16 = bf16_supported("cpu")
+        bf16 = bf16_supported(device)
     rows = []
     for preset in presets:
         config = _train_config(preset)
@@ -413,7 +412,7 @@ def train_study(
             overrides = dict(model_overrides or {})
             if attention_dropout is not None:
                 overrides["attention_dropout"] = attention_dropout
-            fp32 = train_throughput(preset, steps, batch_size, None, warmup, model_overrides=overrides)
+            fp32 = train_throughput(preset, steps, batch_size, None, warmup, model_overrides=overrides, device=device)
             row = {
                 "preset": str(preset),
                 "attention_dropout": attention_dropout,
@@ -427,20 +426,23 @@ def train_study(
                 "bf16_speedup": None,
             }
             if bf16:
-                reduced = train_throughput(preset, steps, batch_size, torch.bfloat16, warmup, model_overrides=overrides)
+                reduced = train_throughput(
+                    preset, steps, batch_size, torch.bfloat16, warmup, model_overrides=overrides, device=device
+                )
                 row.update(bf16_images_per_s=reduced, bf16_step_s=batch_size / reduced, bf16_speedup=reduced / fp32)
+            row["device"] = str(device)
             rows.append(row)
             if log:
                 log(format_train_row(row))
     return {"machine": machine_info({}), "rows": rows}
 
 
-def run_train(out=None, quick: bool = False, log=print) -> dict:
+def run_train(out=None, quick: bool = False, log=print, device="cpu") -> dict:
     """``bench train``: both presets (``quick``: the tiny preset, batch 2, one step), saved as JSON."""
     settings = (
         {"presets": ("tiny",), "steps": 1, "batch_size": 2, "warmup": 1, "attention_dropouts": (None,)} if quick else {}
     )
-    study = train_study(log=log, **settings)
+    study = train_study(log=log, device=resolve_device(device), **settings)
     study["quick"] = bool(quick)
     if out is not None:
         write_json(out, study, indent=2)

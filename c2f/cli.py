@@ -294,6 +294,7 @@ def _add_bench(commands) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
     parser.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--device", default="cpu", help="train: cpu (default), cuda or cuda:N")
     parser.add_argument(
         "--runtime", choices=RUNTIMES, help="latency: time only this runtime in the runtimes table (default: all)"
     )
@@ -337,7 +338,7 @@ def _bench(args) -> None:
             return
         print(format_accuracy(study))
     else:
-        study = bench.run_train(out=args.out, quick=args.quick, log=None)
+        study = bench.run_train(out=args.out, quick=args.quick, log=None, device=args.device)
         print(bench.format_train(study))
     if args.out:
         print(f"written to {args.out}")

@@ -80,16 +80,18 @@ def test_evaluate_and_predict_on_the_cpu_give_the_default_numbers(checkpoint, mi
         assert default.stdout == cpu.stdout
 
 
-@pytest.mark.parametrize("command", ["evaluate", "predict"])
+@pytest.mark.parametrize("command", ["evaluate", "predict", "bench"])
 @pytest.mark.parametrize("device", ["cuda", "cuda:99", "gpu"])
 def test_a_device_this_machine_lacks_is_a_one_line_error(command, device, checkpoint, mini_data):
     if device == "cuda" and torch.cuda.is_available():
         pytest.skip("this machine has CUDA")
     if command == "evaluate":
-        args = ["--data", mini_data, "--labels", mini_data / "test.csv", "--no-progress"]
+        args = ["--checkpoint", checkpoint, "--data", mini_data, "--labels", mini_data / "test.csv", "--no-progress"]
+    elif command == "predict":
+        args = ["--checkpoint", checkpoint, mini_data / read_labels(mini_data / "test.csv").img_path[0]]
     else:
-        args = [mini_data / read_labels(mini_data / "test.csv").img_path[0]]
-    result = run_cli(command, "--checkpoint", checkpoint, *args, "--device", device)
+        args = ["train", "--quick"]  # the device is checked before any model is built
+    result = run_cli(command, *args, "--device", device)
     one_line_error(result, f"device '{device}'")
     assert result.stdout == ""
 
