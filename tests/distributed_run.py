@@ -1,6 +1,6 @@
 """One training process for tests/test_distributed.py, started by python or by torchrun.
 
-    python distributed_run.py DATA OUT [--resume] [--start FILE] [--snapshot STEP FILE] [--no-averaging]
+    python distributed_run.py DATA OUT [--resume] [--start FILE] [--snapshot STEP FILE] [--no-averaging] [--val LABELS]
         --settings FIELD=VALUE ...
 
 The backbone's drop-connect (stochastic depth) is switched off, as the tests switch dropout off:
@@ -42,6 +42,7 @@ def main() -> None:
     parser.add_argument("--start", type=Path)
     parser.add_argument("--snapshot", nargs=2)
     parser.add_argument("--no-averaging", action="store_true")
+    parser.add_argument("--val", type=Path)
     parser.add_argument("--settings", nargs="*", default=[])
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -58,7 +59,7 @@ def main() -> None:
         if args.snapshot and step == int(args.snapshot[0]) and int(os.environ.get("RANK", 0)) == 0:
             shutil.copy(args.out / "last.pt", args.snapshot[1])
 
-    train(config, args.data, labels, args.out, resume=args.resume, on_step=on_step, log=print)
+    train(config, args.data, labels, args.out, args.val, resume=args.resume, on_step=on_step, log=print)
 
 
 if __name__ == "__main__":

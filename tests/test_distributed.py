@@ -18,6 +18,7 @@ from conftest import REPO_ROOT, tiny_overrides
 
 import c2f.train as engine
 from c2f.checkpoint import read_checkpoint
+from c2f.data.labels import read_labels
 from c2f.errors import C2FError
 from c2f.train import apply_overrides, load_preset, read_metrics, start_run, train
 
@@ -26,6 +27,7 @@ STEPS_PER_EPOCH = 4  # 16 training rows of the mini data, global batch 4
 SETTINGS = tiny_overrides(
     batch_size=4,
     epochs=2,
+    validate_every=2,
     lr=1e-3,
     deterministic=True,
     freeze='["*._bn*"]',
@@ -72,18 +74,19 @@ def one_process(mini_data, tmp_path_factory):
     root = tmp_path_factory.mktemp("one_process")
     result = launch(
         mini_data, root / "run", "--start", root / "start.pt", "--snapshot", STEPS_PER_EPOCH, root / "epoch1.pt",
-        "--settings", *SETTINGS,
+        "--val", mini_data / "test.csv", "--settings", *SETTINGS,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     final = weights(root / "run" / "last.pt")
     update = distance(final, weights(root / "start.pt"))
     assert update > 0
-    return {"root": root, "final": final, "update": update, "losses": logged_losses(root / "run")}
+    (validation,) = [m for m in read_metrics(root / "run") if "validation" in m]
+    return {"root": root, "final": final, "update": update, "losses": logged_losses(root / "run"), "val": validation}
 
 
 @pytest.mark.slow
 def test_two_processes_land_a_hundred_times_closer_to_one_process_than_an_update(mini_data, one_process, tmp_path):
-    result = launch(mini_data, tmp_path / "two", "--settings", *SETTINGS, processes=2)
+    result = launch(mini_data, tmp_path / "two", "--val", mini_data / "test.csv", "--settings", *SETTINGS, processes=2)
     assert result.returncode == 0, result.stderr[-3000:]
     gap = distance(weights(tmp_path / "two" / "last.pt"), one_process["final"])
     assert gap < one_process["update"] / 100, (gap, one_process["update"])
@@ -93,6 +96,12 @@ def test_two_processes_land_a_hundred_times_closer_to_one_process_than_an_update
     for step, loss in losses.items():
         assert loss == pytest.approx(one_process["losses"][step], rel=1e-4), step
     assert "2 process(es) on cpu: global batch 4 = 2 × 2 per process" in result.stdout
+    # validation: each process scored half of the test rows, rank 0 all of them, once
+    (validation,) = [m for m in read_metrics(tmp_path / "two") if "validation" in m]
+    test_rows = len(read_labels(mini_data / "test.csv"))
+    assert validation["images"] == one_process["val"]["images"] == test_rows and validation["split"] == "test"
+    for key, value in one_process["val"]["validation"].items():
+        assert validation["validation"][key] == pytest.approx(value, rel=1e-3, abs=1e-4), key
 
 
 @pytest.mark.slow
