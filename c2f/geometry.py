@@ -231,3 +231,15 @@ def axis_angle_to_quaternion(axis, angle_rad) -> np.ndarray:
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     half = 0.5 * np.asarray(angle_rad, dtype=np.float64)[..., None]
     return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def nearest_rotation(block: np.ndarray) -> tuple[np.ndarray, float]:
+    """The rotation closest to a 3×3 matrix in the Frobenius norm, and that distance.
+
+    For a reflection-like block (``det < 0``) the closest *rotation* is returned, and its
+    distance is large, so the caller's tolerance check rejects it.
+    """
+    u, _, vt = np.linalg.svd(block)
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
+    rotation = u @ fix @ vt
+    return rotation, float(np.linalg.norm(block - rotation))

@@ -8,8 +8,9 @@ import pytest
 
 from c2f import geometry as g
 from c2f.data.labels import read_labels
-from c2f.data.sevenscenes import nearest_rotation, prepare_7scenes, prepare_7scenes_to_csv
+from c2f.data.sevenscenes import prepare_7scenes, prepare_7scenes_to_csv
 from c2f.errors import C2FError
+from c2f.geometry import nearest_rotation
 
 TINY_IMAGE = np.zeros((4, 6, 3), np.uint8)
 

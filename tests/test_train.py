@@ -428,3 +428,34 @@ def test_bf16_runs_the_model_under_autocast_and_the_loss_in_fp32(mini_data, tmp_
     train(config, mini_data, mini_data / "train.csv", tmp_path / "bf16", log=lines.append)
     assert all(np.isfinite(m["total"]) for m in read_metrics(tmp_path / "bf16") if "total" in m)
     assert any("precision bf16" in line for line in lines)
+
+
+def test_a_checkpoint_from_when_batch_size_was_per_process_resumes_at_its_global_batch(mini_data, tmp_path):
+    class Stop(Exception):
+        pass
+
+    def stop_at_two(step, terms):
+        if step == 2:
+            raise Stop  # a run killed after its step-2 checkpoint
+
+    with pytest.raises(Stop):
+        config = config_for_tests(epochs=2, checkpoint_every=1)
+        train(config, mini_data, mini_data / "train.csv", tmp_path / "run", log=None, on_step=stop_at_two)
+    last = tmp_path / "run" / "last.pt"
+    checkpoint = load_checkpoint(last)
+    # as an older version wrote it for two processes of batch 1 each: no global_batch, batch_size per process
+    checkpoint["resume"]["world_size"] = 2
+    del checkpoint["resume"]["global_batch"]
+    checkpoint["train_config"]["batch_size"] = 1
+    torch.save(checkpoint, last)
+    lines = []
+    resumed = train(
+        config_for_tests(epochs=2), mini_data, mini_data / "train.csv", tmp_path / "run", resume=True, log=lines.append
+    )
+    state = load_checkpoint(resumed)
+    assert state["train_config"]["batch_size"] == state["resume"]["global_batch"] == 2
+    assert any("resuming a run of 2 process(es) with 1: the same global batch (2)" in line for line in lines), lines
+    whole = load_checkpoint(
+        train(config_for_tests(epochs=2), mini_data, mini_data / "train.csv", tmp_path / "w", log=None)
+    )
+    assert state["resume"]["step"] == whole["resume"]["step"]  # the same steps per epoch as a run at batch 2

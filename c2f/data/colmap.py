@@ -48,7 +48,7 @@ import pycolmap
 
 from c2f.data.labels import Labels, parse_finite, read_labels, read_text_lines
 from c2f.errors import C2FError
-from c2f.geometry import matrix_to_quaternion, quaternion_to_matrix
+from c2f.geometry import matrix_to_quaternion, nearest_rotation, quaternion_to_matrix
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 #: The files every COLMAP model has; ``rigs`` and ``frames`` exist only in newer versions' models.
@@ -111,9 +111,7 @@ def similarity_align(source, target, source_orientations=None, target_orientatio
         correlation = correlation + axes.mean(axis=0)
     elif spread[1] <= MIN_SPREAD_RATIO * spread[0]:
         raise ValueError("the source points are (nearly) collinear: no rotation is determined")
-    u, _, vt = np.linalg.svd(correlation)
-    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt)) or 1.0])  # a rotation, never a mirror
-    rotation = u @ sign @ vt
+    rotation, _ = nearest_rotation(correlation)  # a rotation, never a mirror
     scale = float(np.sum(target_centred * (source_centred @ rotation.T)) / np.sum(source_centred**2))
     return Similarity(scale, rotation, target_mean - scale * rotation @ source_mean)
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders, write_labels
 from c2f.errors import C2FError
-from c2f.geometry import matrix_to_quaternion
+from c2f.geometry import matrix_to_quaternion, nearest_rotation
 
 TRAIN_SPLIT_FILE = "TrainSplit.txt"
 TEST_SPLIT_FILE = "TestSplit.txt"
@@ -106,18 +106,6 @@ def read_pose_file(path: Path) -> np.ndarray:
     if len(rows) != 4:
         raise C2FError(f"{path}: {len(rows)} lines of numbers, expected 4 (a 4×4 matrix)")
     return np.array(rows, dtype=np.float64)
-
-
-def nearest_rotation(block: np.ndarray) -> tuple[np.ndarray, float]:
-    """The rotation closest to a 3×3 matrix in the Frobenius norm, and that distance.
-
-    For a reflection-like block (``det < 0``) the closest *rotation* is returned, and its
-    distance is large, so the caller's tolerance check rejects it.
-    """
-    u, _, vt = np.linalg.svd(block)
-    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
-    rotation = u @ fix @ vt
-    return rotation, float(np.linalg.norm(block - rotation))
 
 
 def pose_matrix_to_row(matrix: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray]:
