@@ -32,6 +32,7 @@ from c2f.cli_options import (
 )
 from c2f.clustering import fit_centroids
 from c2f.config import apply_overrides, load_preset
+from c2f.data.synthetic import SYNTH_PRESETS
 from c2f.demo import run_demo
 from c2f.errors import C2FError
 from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, predict_images
@@ -40,6 +41,7 @@ from c2f.files import write_json
 from c2f.official import convert_official, load_official
 from c2f.predictor import Predictor
 from c2f.runtime import PRECISIONS, RUNTIMES, export_openvino
+from c2f.sfm_check import format_sfm_check, sfm_check
 from c2f.study import format_accuracy, run_accuracy
 from c2f.train import train
 
@@ -265,17 +267,18 @@ def _demo(args) -> None:
 def _add_bench(commands) -> None:
     parser = commands.add_parser(
         "bench",
-        help="benchmarks: latency vs scenes, training throughput, accuracy study",
+        help="benchmarks: latency vs scenes, training throughput, accuracy study, SfM check of the renderer",
         description="Print (and optionally save) measured numbers; nothing is asserted. "
         "Time with fewer threads than free cores on a shared machine.",
     )
     parser.add_argument(
         "study",
-        choices=["latency", "train", "accuracy"],
+        choices=["latency", "train", "accuracy", "sfm"],
         help="latency: the paper's scalability table; train: images/s at batch 8, fp32 and bf16; "
         "accuracy: the paper's claims tested on the synthetic bench scenes: c2f initialised from MS-Transformer "
         "and from scratch, K = 1, 2, 4, 8, per-scene APRs, image retrieval, both protocols (--repeats 3: "
-        "the committed study; --quick: about a minute)",
+        "the committed study; --quick: about a minute); sfm: COLMAP poses every scene of --preset from its "
+        "pixels, compared to the rendered poses (c2f.sfm_check)",
     )
     parser.add_argument(
         "--repeats", type=positive_int, default=1, help="accuracy: seeds 0 … N-1, and their spread (default 1)"
@@ -293,6 +296,10 @@ def _add_bench(commands) -> None:
         help="accuracy: train nothing; evaluate only the runs finished in the cache (with --rows: save their rows)",
     )
     parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
+    parser.add_argument(
+        "--preset", choices=list(SYNTH_PRESETS), default="bench", help="sfm: the synthetic preset (default bench)"
+    )
+    parser.add_argument("--scenes", nargs="+", metavar="SCENE", help="sfm: only these scenes (default: all)")
     parser.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu", help="train: cpu (default), cuda or cuda:N")
     parser.add_argument(
@@ -337,6 +344,11 @@ def _bench(args) -> None:
             )
             return
         print(format_accuracy(study))
+    elif args.study == "sfm":
+        study = sfm_check(args.preset, scenes=args.scenes, log=print)
+        print(format_sfm_check(study))
+        if args.out:
+            write_json(args.out, study, indent=2)
     else:
         study = bench.run_train(out=args.out, quick=args.quick, log=None, device=args.device)
         print(bench.format_train(study))

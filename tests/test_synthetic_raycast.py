@@ -16,6 +16,7 @@ from c2f.data.synthetic import (
     look_rotation,
     raycast,
     render_view,
+    textures,
 )
 
 
@@ -85,9 +86,13 @@ def test_floor_depth_of_a_tilted_camera_matches_ray_plane_intersection():
 
 
 @pytest.mark.parametrize("textured", [False, True])
-def test_a_surface_point_has_the_same_colour_from_very_different_viewpoints(textured):
+def test_a_surface_point_has_the_same_colour_from_very_different_viewpoints(textured, monkeypatch):
     """Odd image sizes put the optical axis through the centre pixel; both cameras aim it at
-    the wall point (3, 0, 1.5), one head-on from 3 m, one from 2.5 m at 37°."""
+    the wall point (3, 0, 1.5), one head-on from 3 m, one from 2.5 m at 37°. Untextured: a plain
+    colour without the surface detail (filtered by the footprint, like a texture), so that
+    shading alone is compared, exactly."""
+    if not textured:
+        monkeypatch.setattr(textures, "DETAIL_CONTRAST", 0.0)
     builder = SceneBuilder("unit_room", "test", outdoor=False)
     if textured:
         wall = builder.material("plaster", [[0.8, 0.3, 0.2], [0.2, 0.5, 0.8]], (1.5, 1.0), grime=0.0)

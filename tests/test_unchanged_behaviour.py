@@ -7,8 +7,10 @@ The recording is per CPU family (``torch.backends.cpu.get_cpu_capability()``): n
 oneDNN's vectorised kernels round differently with AVX2 and AVX512, which moves the labels'
 last printed digits and, through one epoch of training, the weights by up to ~1e-2. The first
 recording, made before the re-layout, is the AVX512 one; the AVX2 one was recorded later with
-the same code on an AVX2 machine (``python tests/test_unchanged_behaviour.py --record``). On a CPU
-family without a recording the tests skip and say how to add one.
+the same code on an AVX2 machine (``python tests/test_unchanged_behaviour.py --record``). Renderer
+version 4 (issue 17) changed every image on purpose; it was re-recorded on AVX2 alone, so the
+AVX512 recording was dropped. On a CPU family without a recording the tests skip and say how to
+add one.
 """
 
 import hashlib

@@ -19,7 +19,7 @@ import numpy as np
 from c2f.data.synthetic.boxes import rotate_z, safe_inverse, slab_hits
 from c2f.data.synthetic.camera import Camera
 from c2f.data.synthetic.scene import Scene
-from c2f.data.synthetic.textures import TEXTURE_NAMES, TEXTURES, fbm, mix
+from c2f.data.synthetic.textures import TEXTURE_NAMES, TEXTURES, fbm, mix, surface_detail
 
 
 @dataclass
@@ -179,6 +179,7 @@ def _albedo(scene: Scene, materials: np.ndarray, u, v, w, seeds) -> np.ndarray:
         colour = TEXTURES[TEXTURE_NAMES[kind]](u[sel], v[sel], w[sel], params, scene.colours[m], seeds[sel])
         grime = params[:, 4]
         colour = colour * (1 + grime * fbm(u[sel] / 1.7, v[sel] / 1.7, seeds[sel] + 77, w[sel] / 1.7, 2))[:, None]
+        colour = colour * surface_detail(u[sel], v[sel], w[sel], seeds[sel])[:, None]
         out[sel] = colour
     return out
 

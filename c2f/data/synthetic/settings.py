@@ -10,7 +10,7 @@ from c2f.data.synthetic.layouts import SCENE_KINDS
 from c2f.errors import C2FError
 
 #: Bump when the renderer's output changes, so cached renders are redone.
-RENDERER_VERSION = 3
+RENDERER_VERSION = 4
 
 
 #: Size presets. ``scenes`` lists scene kinds (see :data:`SCENE_KINDS`); scene ``i`` is named
@@ -21,7 +21,7 @@ SYNTH_PRESETS: dict[str, dict] = {
         "sequences": 3,
         "test_sequences": 1,
         "frames": 48,
-        "frame_stride": 5,
+        "frame_stride": 4,
         "width": 128,
         "height": 96,
         "photometric": True,

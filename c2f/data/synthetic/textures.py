@@ -76,6 +76,27 @@ def mix(a, b, t) -> np.ndarray:
     return a + (b - a) * np.asarray(t)[..., None]
 
 
+#: Cell sizes (metres) of the two noise layers of :func:`surface_detail`: a fine one for what an
+#: indoor camera sees from a metre or two, a coarser one that survives at outdoor distances.
+DETAIL_CELLS = (0.12, 0.5)
+#: How strongly :func:`surface_detail` modulates the albedo.
+DETAIL_CONTRAST = 0.5
+
+
+def surface_detail(u, v, w, seeds) -> np.ndarray:
+    """A multiplicative factor (about 0.2 to 2) of non-repeating fractal noise on every surface:
+    the scuffs, stains and grain that real walls and floors have and our plain materials lack.
+
+    Without it, Structure-from-Motion (COLMAP's SIFT) found about 70 keypoints in a ``tiny``
+    frame of a room and registered 16 % of lounge_c's frames; with it, over 200 keypoints and
+    nearly all frames (see ``data/README.md``). Hashed per surface (``seeds``), so no two faces
+    share a pattern, and filtered by the pixel footprint ``w`` like every texture."""
+    detail = sum(
+        fbm(u / cell, v / cell, seeds + 313 * (k + 1), w / cell, octaves=3) for k, cell in enumerate(DETAIL_CELLS)
+    )
+    return np.clip(1 + DETAIL_CONTRAST * detail, 0.2, 2.0)
+
+
 # Textures
 
 

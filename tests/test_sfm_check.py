@@ -1,0 +1,75 @@
+"""The SfM check of the renderer (c2f.sfm_check): COLMAP, from pixels alone, must agree with the
+poses the renderer says it rendered, on every tiny scene.
+
+The thresholds are the issue's: at least 80 % of each scene's frames registered, a median
+camera-centre error below 2 % of the scene's extent after a similarity alignment. A test of the
+test gives the check a scene whose pose files were moved to the wrong frames: the same images,
+so COLMAP builds the same model, but the truth no longer matches it, and the check must fail.
+"""
+
+import json
+import shutil
+
+import pytest
+
+from c2f.data.synthetic import ensure_rendered
+from c2f.errors import C2FError
+from c2f.sfm_check import MAX_MEDIAN_ERROR, MIN_REGISTERED, check_scene, format_sfm_check, sfm_check
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def tiny_check():
+    return sfm_check("tiny", seed=0, log=None)
+
+
+def test_every_tiny_scene_registers_and_lands_on_its_rendered_poses(tiny_check):
+    scenes = json.loads((ensure_rendered("tiny", 0) / "scenes.json").read_text())["scenes"]
+    assert [row["scene"] for row in tiny_check["scenes"]] == [scene["name"] for scene in scenes]
+    for row, scene in zip(tiny_check["scenes"], scenes, strict=True):
+        assert row["images"] == scene["frames"]
+        # measured (2 threads): 92-100 % registered, median error 0.06-1.7 % of the extent
+        assert row["registered"] >= MIN_REGISTERED * row["images"], row
+        assert row["median_centre_error_m"] < MAX_MEDIAN_ERROR * max(scene["extent_m"]), row
+        assert row["median_orientation_error_deg"] < 3.0, row
+        assert row["passes"]
+    assert tiny_check["passes"]
+
+
+def test_the_reconstruction_used_the_rendered_camera_held_fixed(tiny_check):
+    camera = json.loads((ensure_rendered("tiny", 0) / "camera.json").read_text())
+    expected = [camera["fx"], camera["fy"], camera["cx"] + 0.5, camera["cy"] + 0.5]  # COLMAP's pixel centres
+    for row in tiny_check["scenes"]:
+        assert row["camera"] == {"model": "PINHOLE", "params": expected}
+        assert row["points3D"] > 10 * row["registered"] and row["mean_reprojection_error_px"] < 1.0
+
+
+def test_the_table_shows_every_scene_with_its_verdict(tiny_check):
+    table = format_sfm_check(tiny_check).splitlines()
+    assert table[0].startswith("SfM check of the tiny render (seed 0): at least 80% registered")
+    for row, line in zip(tiny_check["scenes"], table[4:], strict=True):
+        assert line.startswith(f"| {row['scene']} | {row['registered']} / {row['images']} (")
+        assert line.endswith("| yes |")
+
+
+def test_the_check_fails_a_scene_whose_poses_do_not_belong_to_its_images(tmp_path):
+    source = ensure_rendered("tiny", 0)
+    data = tmp_path / "data"
+    data.mkdir()
+    for name in ("camera.json", "scenes.json"):
+        shutil.copy(source / name, data / name)
+    scene = json.loads((source / "scenes.json").read_text())["scenes"][0]["name"]
+    shutil.copytree(source / scene, data / scene)
+    for sequence in sorted((data / scene).glob("seq-*")):
+        poses = sorted(sequence.glob("*.pose.txt"))
+        texts = [path.read_text() for path in poses]
+        half = len(texts) // 2
+        for path, text in zip(poses, texts[half:] + texts[:half], strict=True):  # each frame gets another's pose
+            path.write_text(text)
+    row = check_scene(data, scene, tmp_path / "work")
+    assert row["registered"] >= MIN_REGISTERED * row["images"]  # the images are as good as before
+    assert row["median_centre_error_m"] > 5 * MAX_MEDIAN_ERROR * row["extent_m"]
+    assert not row["passes"]
+    with pytest.raises(C2FError, match="no scene 'lobby'"):
+        check_scene(data, "lobby", tmp_path / "work")
