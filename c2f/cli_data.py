@@ -17,7 +17,7 @@ from c2f.data.labels import describe_outliers, find_pose_outliers, format_scene_
 from c2f.data.sevenscenes import prepare_7scenes
 from c2f.data.synthetic import render_dataset
 from c2f.errors import C2FError
-from c2f.reconstruct import MATCHERS, parse_camera, reconstruct
+from c2f.reconstruct import MATCHERS, extract_frames, parse_camera, reconstruct
 
 
 def _add_synth(commands) -> None:
@@ -174,6 +174,26 @@ def _prepare_colmap(args):
     return labels
 
 
+def _add_frames(commands) -> None:
+    parser = commands.add_parser(
+        "frames",
+        help="every N-th frame of a video as numbered PNGs (a walk of your own scene, for reconstruct)",
+        description="Writes frame-000000.png, frame-000001.png, ... into --out (c2f.reconstruct.extract_frames).",
+    )
+    parser.add_argument("video", type=Path, help="the video file (any format OpenCV reads)")
+    parser.add_argument("--out", required=True, type=Path, help="an empty folder for the frames (one walk)")
+    parser.add_argument("--every", type=positive_int, default=10, help="keep every N-th frame (default 10)")
+    parser.add_argument(
+        "--max-side", type=int_in(16, 100_000), help="shrink frames to this longer side in pixels (default: keep)"
+    )
+    parser.set_defaults(run=_frames)
+
+
+def _frames(args) -> None:
+    written = extract_frames(args.video, args.out, every=args.every, max_side=args.max_side)
+    print(f"frames: {len(written)} written to {args.out}")
+
+
 def _add_reconstruct(commands) -> None:
     parser = commands.add_parser(
         "reconstruct",
@@ -303,4 +323,4 @@ def _inspect(args) -> None:
         raise C2FError(f"{len(errors)} of {len(args.labels)} labels files are bad: " + " | ".join(errors))
 
 
-DATA_COMMANDS = (_add_synth, _add_prepare, _add_reconstruct, _add_cluster, _add_inspect)
+DATA_COMMANDS = (_add_synth, _add_prepare, _add_frames, _add_reconstruct, _add_cluster, _add_inspect)

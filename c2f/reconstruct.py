@@ -25,6 +25,8 @@ OUT_DIR --images IMAGES_DIR``). Its positions are in model units until given a s
   ``images.bin``, ``points3D.bin``, ``rigs.bin``, ``frames.bin``) and ``reconstruct.json``, the
   summary that :func:`reconstruct` also returns. Each run first removes these files, so a failed
   run leaves no earlier model behind to be mistaken for its own.
+* **From a video.** :func:`extract_frames` (``python -m c2f frames VIDEO --out DIR``) writes
+  every N-th frame of a phone video as numbered PNGs, one folder a walk, ready for this.
 * **Output.** COLMAP's own log is kept to errors; each stage logs one line with its time.
   ``seed`` fixes COLMAP's random sampling; with more than one thread the result can still vary
   a little from run to run.
@@ -37,6 +39,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pycolmap
 
@@ -268,3 +271,43 @@ def _summary(images_dir, out_dir, names, matcher, models, features, matches, sec
             "total": round(sum(seconds.values()), 3),
         },
     }
+
+
+def extract_frames(video_path, out_dir, every: int = 10, max_side: int | None = None) -> list[Path]:
+    """Every ``every``-th frame of a video (any format OpenCV reads) as ``frame-000000.png``,
+    ``frame-000001.png``, ... in ``out_dir`` (numbered in order, so sequential matching sees
+    them in time order); ``max_side``: shrink frames whose longer side is larger to that size.
+    Returns the written paths. A file OpenCV cannot open, or one without a single frame, is an
+    error naming it; nothing is written over: ``out_dir`` must hold no frames yet."""
+    video_path, out_dir = Path(video_path), Path(out_dir)
+    if every < 1 or (max_side is not None and max_side < 16):
+        raise C2FError(f"extract_frames: every must be at least 1 and max_side at least 16 (got {every}, {max_side})")
+    if not video_path.is_file():
+        raise C2FError(f"{video_path}: video not found")
+    if out_dir.is_dir() and any(out_dir.glob("frame-*.png")):
+        raise C2FError(f"{out_dir}: already holds frames; extract into an empty folder")
+    video = cv2.VideoCapture(str(video_path))
+    if not video.isOpened():
+        raise C2FError(f"{video_path}: OpenCV cannot read this video")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written, index = [], 0
+    try:
+        while True:
+            ok, frame = video.read()
+            if not ok:
+                break
+            if index % every == 0:
+                scale = 1.0 if max_side is None else min(1.0, max_side / max(frame.shape[:2]))
+                if scale < 1.0:
+                    size = (round(frame.shape[1] * scale), round(frame.shape[0] * scale))
+                    frame = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
+                path = out_dir / f"frame-{len(written):06d}.png"
+                if not cv2.imwrite(str(path), frame):
+                    raise C2FError(f"{path}: could not write the frame")
+                written.append(path)
+            index += 1
+    finally:
+        video.release()
+    if not written:
+        raise C2FError(f"{video_path}: no frame could be decoded")
+    return written

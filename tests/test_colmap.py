@@ -26,7 +26,7 @@ from c2f.data.labels import Labels, check_images_exist, read_labels, write_label
 from c2f.data.synthetic import render_dataset
 from c2f.errors import C2FError
 from c2f.geometry import matrix_to_quaternion, orientation_error_deg, quaternion_to_matrix, random_quaternions
-from c2f.reconstruct import SMALL_IMAGE_MIN_INLIERS, parse_camera, reconstruct
+from c2f.reconstruct import SMALL_IMAGE_MIN_INLIERS, extract_frames, parse_camera, reconstruct
 
 WIDTH, HEIGHT, FOCAL = 64, 48, 58.5
 NAMES = [f"seq-0{seq}/frame-{frame:06d}.png" for seq in (1, 2) for frame in range(6)]
@@ -380,3 +380,39 @@ def test_reconstruct_registers_rendered_frames_near_their_true_poses(tmp_path):
         similarity.rotate_orientations(result.labels.orientation), truth.orientation[rows]
     )
     assert np.median(orientation) < 3.0
+
+
+# ---------------------------------------------------------------------- frames of a video
+
+
+def write_video(path, frames):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, frames[0].shape[1::-1])
+    assert writer.isOpened()
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+
+
+def test_extract_frames_keeps_every_nth_frame_in_order_and_shrinks_them(tmp_path):
+    # each frame a flat grey of its own index: what comes out says which frame it was
+    frames = [np.full((60, 80, 3), 10 * i, np.uint8) for i in range(23)]
+    write_video(tmp_path / "walk.avi", frames)
+    written = extract_frames(tmp_path / "walk.avi", tmp_path / "walk-1", every=5, max_side=40)
+    assert [path.name for path in written] == [f"frame-{i:06d}.png" for i in range(5)]
+    for path, source in zip(written, (0, 5, 10, 15, 20), strict=True):
+        image = cv2.imread(str(path))
+        assert image.shape == (30, 40, 3)
+        assert abs(float(image.mean()) - 10 * source) < 3  # MJPG is lossy, a little
+    with pytest.raises(C2FError, match="walk-1: already holds frames"):
+        extract_frames(tmp_path / "walk.avi", tmp_path / "walk-1")
+
+
+def test_extract_frames_names_a_missing_or_unreadable_video(tmp_path):
+    with pytest.raises(C2FError, match="gone.mp4: video not found"):
+        extract_frames(tmp_path / "gone.mp4", tmp_path / "out")
+    (tmp_path / "notes.mp4").write_text("not a video")
+    with pytest.raises(C2FError, match="notes.mp4: (OpenCV cannot read this video|no frame could be decoded)"):
+        extract_frames(tmp_path / "notes.mp4", tmp_path / "out")
+    with pytest.raises(C2FError, match="every must be at least 1"):
+        extract_frames(tmp_path / "notes.mp4", tmp_path / "out", every=0)
+    assert not any((tmp_path / "out").glob("*.png"))
