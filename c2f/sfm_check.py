@@ -28,7 +28,7 @@ import numpy as np
 
 from c2f.data.colmap import prepare_colmap, similarity_align
 from c2f.data.sevenscenes import prepare_7scenes
-from c2f.data.synthetic import ensure_rendered
+from c2f.data.synthetic import RENDERER_VERSION, ensure_rendered, resolve_settings, scene_name
 from c2f.errors import C2FError
 from c2f.geometry import orientation_error_deg
 from c2f.reconstruct import SMALL_IMAGE_MIN_INLIERS, parse_camera, reconstruct
@@ -94,11 +94,11 @@ def check_scene(data_root, scene: str, work_dir, seed: int = 0, num_threads: int
 def sfm_check(preset: str = "tiny", seed: int = 0, scenes=None, num_threads: int = -1, log=print) -> dict:
     """:func:`check_scene` for every scene (or those named in ``scenes``) of a preset's render
     (rendered into the cache if needed); COLMAP's files go to a temporary folder."""
-    data_root = ensure_rendered(preset, seed, progress=log is not None)
-    names = [entry["name"] for entry in json.loads((data_root / "scenes.json").read_text())["scenes"]]
+    names = [scene_name(kind, index) for index, kind in enumerate(resolve_settings(preset)["scenes"])]
     unknown = sorted(set(scenes or ()) - set(names))
-    if unknown:
+    if unknown:  # before anything is rendered
         raise C2FError(f"no scene {', '.join(unknown)} in the {preset} preset (it has {', '.join(names)})")
+    data_root = ensure_rendered(preset, seed, progress=log is not None)
     rows = []
     with tempfile.TemporaryDirectory(prefix="c2f-sfm-") as work_dir:
         for scene in scenes or names:
@@ -108,6 +108,7 @@ def sfm_check(preset: str = "tiny", seed: int = 0, scenes=None, num_threads: int
     return {
         "preset": preset,
         "seed": seed,
+        "renderer_version": RENDERER_VERSION,
         "min_registered": MIN_REGISTERED,
         "max_median_error_of_extent": MAX_MEDIAN_ERROR,
         "scenes": rows,
@@ -128,7 +129,8 @@ def format_sfm_check(check: dict) -> str:
     """A Markdown table: registered frames, keypoints per frame, median centre error (absolute
     and as a share of the extent), median orientation error, pass."""
     lines = [
-        f"SfM check of the {check['preset']} render (seed {check['seed']}): at least "
+        f"SfM check of the {check['preset']} render (seed {check['seed']}, renderer {check['renderer_version']}): "
+        f"at least "
         f"{check['min_registered']:.0%} registered and a median centre error below "
         f"{check['max_median_error_of_extent']:.0%} of the extent",
         "",

@@ -27,8 +27,7 @@ ablation rows K = 1, 2, 8, the per-scene APRs and retrieval run on the first see
 row records its training cost, its own and with the run it started from. Transformer runs are
 cached (``c2f.train.ensure_trained``); finished rows can be kept in a folder (``rows_dir``).
 
-``quick=True`` runs every row on the ``tiny`` scenes with a few training steps: the full
-study's structure in a few minutes, for tests and smoke runs, not for conclusions.
+``quick=True``: every row on the ``tiny`` scenes, a few steps: for tests, not conclusions.
 """
 
 from __future__ import annotations
@@ -47,7 +46,7 @@ from c2f.claims import claims_table, format_claims, scaling_check
 from c2f.config import apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
-from c2f.data.synthetic import ensure_rendered
+from c2f.data.synthetic import RENDERER_VERSION, ensure_rendered
 from c2f.errors import C2FError
 from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, pose_metrics, predict_dataset, recall_name
 from c2f.files import write_json
@@ -420,6 +419,7 @@ def accuracy_study(
         )
     study = {
         "preset": preset,
+        "renderer_version": RENDERER_VERSION,
         "quick": bool(quick),
         "seeds": [int(s) for s in seeds],
         "scene_names": scene_names,
@@ -442,11 +442,12 @@ def accuracy_study(
 
 
 def row_fingerprint(preset: str, seed: int, quick: bool, method: str) -> str:
-    """A hash of the settings a row is computed with (init rows: the MS-Transformer they start
-    from named by seed, not by its cache path, which differs between machines)."""
+    """A hash of the settings and renderer version a row is computed with (init rows: the
+    MS-Transformer they start from named by seed, not by its cache path, which differs by machine)."""
     clusters = method_clusters(method) if method.startswith(("ms_transformer", "c2f_")) else 0
     init = f"ms_transformer-seed{seed}" if method in ("ms_transformer_longer", "c2f_init") else None
     settings = {"method": method, "config": study_config(preset, seed, quick, clusters, init).settings_key()}
+    settings["renderer_version"] = RENDERER_VERSION  # new data, new rows
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 

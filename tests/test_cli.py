@@ -48,6 +48,7 @@ def test_each_subcommand_has_help(command):
         (["prepare", "7scenes", "no_such_folder", "--out", "x.csv"], "no_such_folder: 7-Scenes root is not a folder"),
         (["train", "--preset", "nope", "--data", ".", "--labels", "x.csv", "--out", "run"], "unknown preset 'nope'"),
         (["synth", "--preset", "huge", "--out", "x"], "unknown synthetic preset 'huge'"),
+        (["bench", "sfm", "--preset", "tiny", "--scenes", "lobby"], "no scene lobby in the tiny preset"),
         # an integer argparse accepts, below the renderer's own bound
         (["synth", "--out", "x", "--sequences", "1"], "--sequences must be at least 2"),
     ],

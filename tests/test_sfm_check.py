@@ -9,14 +9,16 @@ so COLMAP builds the same model, but the truth no longer matches it, and the che
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 
-from c2f.data.synthetic import ensure_rendered
+from c2f.data.synthetic import RENDERER_VERSION, ensure_rendered
 from c2f.errors import C2FError
 from c2f.sfm_check import MAX_MEDIAN_ERROR, MIN_REGISTERED, check_scene, format_sfm_check, sfm_check
 
-pytestmark = pytest.mark.slow
+RESULTS = Path(__file__).resolve().parents[1] / "data" / "results"
+COMMITTED = ("sfm_tiny_renderer3.json", "sfm_tiny.json", "sfm_bench.json")
 
 
 @pytest.fixture(scope="module")
@@ -24,6 +26,7 @@ def tiny_check():
     return sfm_check("tiny", seed=0, log=None)
 
 
+@pytest.mark.slow
 def test_every_tiny_scene_registers_and_lands_on_its_rendered_poses(tiny_check):
     scenes = json.loads((ensure_rendered("tiny", 0) / "scenes.json").read_text())["scenes"]
     assert [row["scene"] for row in tiny_check["scenes"]] == [scene["name"] for scene in scenes]
@@ -37,6 +40,7 @@ def test_every_tiny_scene_registers_and_lands_on_its_rendered_poses(tiny_check):
     assert tiny_check["passes"]
 
 
+@pytest.mark.slow
 def test_the_reconstruction_used_the_rendered_camera_held_fixed(tiny_check):
     camera = json.loads((ensure_rendered("tiny", 0) / "camera.json").read_text())
     expected = [camera["fx"], camera["fy"], camera["cx"] + 0.5, camera["cy"] + 0.5]  # COLMAP's pixel centres
@@ -45,14 +49,18 @@ def test_the_reconstruction_used_the_rendered_camera_held_fixed(tiny_check):
         assert row["points3D"] > 10 * row["registered"] and row["mean_reprojection_error_px"] < 1.0
 
 
+@pytest.mark.slow
 def test_the_table_shows_every_scene_with_its_verdict(tiny_check):
     table = format_sfm_check(tiny_check).splitlines()
-    assert table[0].startswith("SfM check of the tiny render (seed 0): at least 80% registered")
+    assert table[0].startswith(
+        f"SfM check of the tiny render (seed 0, renderer {RENDERER_VERSION}): at least 80% registered"
+    )
     for row, line in zip(tiny_check["scenes"], table[4:], strict=True):
         assert line.startswith(f"| {row['scene']} | {row['registered']} / {row['images']} (")
         assert line.endswith("| yes |")
 
 
+@pytest.mark.slow
 def test_the_check_fails_a_scene_whose_poses_do_not_belong_to_its_images(tmp_path):
     source = ensure_rendered("tiny", 0)
     data = tmp_path / "data"
@@ -73,3 +81,14 @@ def test_the_check_fails_a_scene_whose_poses_do_not_belong_to_its_images(tmp_pat
     assert not row["passes"]
     with pytest.raises(C2FError, match="no scene 'lobby'"):
         check_scene(data, "lobby", tmp_path / "work")
+
+
+def test_the_data_readmes_tables_are_the_committed_checks():
+    readme = (RESULTS.parent / "README.md").read_text(encoding="utf-8")
+    checks = [json.loads((RESULTS / name).read_text()) for name in COMMITTED]
+    assert [(c["preset"], c["renderer_version"]) for c in checks] == [("tiny", 3), ("tiny", 4), ("bench", 4)]
+    for check in checks:
+        assert format_sfm_check(check) in readme
+        assert check["passes"] == all(row["passes"] for row in check["scenes"])
+    assert checks[1]["renderer_version"] == RENDERER_VERSION, "re-run the check for the current renderer"
+    assert checks[1]["passes"] and checks[2]["passes"] and not checks[0]["passes"]
