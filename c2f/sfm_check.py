@@ -61,7 +61,8 @@ def check_scene(data_root, scene: str, work_dir, seed: int = 0, num_threads: int
         num_threads=num_threads,
         min_inliers=SMALL_IMAGE_MIN_INLIERS,
     )
-    posed = prepare_colmap(Path(work_dir) / scene, data_root / scene, scene, pattern=FRAME_PATTERN).labels
+    prepared = prepare_colmap(Path(work_dir) / scene, data_root / scene, scene, pattern=FRAME_PATTERN)
+    posed = prepared.labels
     truth = prepare_7scenes(data_root, scenes=[scene])
     rows = [truth.img_path.index(path) for path in posed.img_path]
     similarity = similarity_align(posed.position, truth.position[rows], posed.orientation, truth.orientation[rows])
@@ -75,6 +76,7 @@ def check_scene(data_root, scene: str, work_dir, seed: int = 0, num_threads: int
         "images": summary["images"],
         "registered": summary["registered"],
         "registered_fraction": registered,
+        "unregistered": len(prepared.unregistered),
         "model_sizes": summary["model_sizes"],
         "keypoints_per_image": summary["keypoints"] / max(summary["images_read"], 1),
         "extent_m": extent,

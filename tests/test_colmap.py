@@ -22,11 +22,10 @@ from c2f.data.colmap import (
     prepare_colmap_scenes,
     similarity_align,
 )
-from c2f.data.labels import Labels, check_images_exist, read_labels, write_labels
-from c2f.data.synthetic import render_dataset
+from c2f.data.labels import check_images_exist, read_labels, write_labels
 from c2f.errors import C2FError
 from c2f.geometry import matrix_to_quaternion, orientation_error_deg, quaternion_to_matrix, random_quaternions
-from c2f.reconstruct import SMALL_IMAGE_MIN_INLIERS, extract_frames, parse_camera, reconstruct
+from c2f.reconstruct import extract_frames, parse_camera, reconstruct
 
 WIDTH, HEIGHT, FOCAL = 64, 48, 58.5
 NAMES = [f"seq-0{seq}/frame-{frame:06d}.png" for seq in (1, 2) for frame in range(6)]
@@ -343,43 +342,7 @@ def test_reconstruct_refuses_a_missing_or_empty_images_folder_and_bad_options(tm
         reconstruct(tmp_path / "some", tmp_path / "out", min_inliers=(30, 0), progress=False)
 
 
-@pytest.mark.slow
-def test_reconstruct_registers_rendered_frames_near_their_true_poses(tmp_path):
-    data = render_dataset(tmp_path / "data", preset="tiny", seed=0, num_scenes=1, sequences=2, frames=20)
-    scene_dir = next(path for path in sorted(data.iterdir()) if path.is_dir())
-    camera = parse_camera(str(data / "camera.json"))
-    lines = []
-    summary = reconstruct(
-        scene_dir,
-        tmp_path / "model",
-        camera=camera,
-        matcher="exhaustive",
-        pattern="*/*.color.png",
-        log=lines.append,
-        min_inliers=SMALL_IMAGE_MIN_INLIERS,
-    )
-    assert len(lines) == 3 and summary["images"] == 40 and summary["images_read"] == 40
-    assert 15 <= summary["registered"] <= summary["images"] and summary["points3D"] > 0
-    assert summary["model_sizes"][0] == summary["registered"] and summary["models"] == len(summary["model_sizes"])
-    assert summary["min_inliers"] == list(SMALL_IMAGE_MIN_INLIERS)
-    assert summary["camera"] == {"model": "PINHOLE", "params": [camera[0], camera[1], camera[2] + 0.5, camera[3] + 0.5]}
-    assert json.loads((tmp_path / "model" / "reconstruct.json").read_text()) == summary
-    result = prepare_colmap(tmp_path / "model", scene_dir, scene_dir.name, pattern="*/*.color.png")
-    assert len(result.labels) == summary["registered"] and len(result.unregistered) == 40 - summary["registered"]
-    truth = Labels.concatenate([read_labels(data / "train.csv"), read_labels(data / "test.csv")])
-    rows = [truth.img_path.index(path) for path in result.labels.img_path]
-    similarity = similarity_align(
-        result.labels.position, truth.position[rows], result.labels.orientation, truth.orientation[rows]
-    )
-    error = np.linalg.norm(similarity.apply(result.labels.position) - truth.position[rows], axis=1)
-    extent = np.linalg.norm(np.ptp(truth.position, axis=0))
-    # measured (2 threads, repeated runs): 34 of 40 registered, median 1.7 %, largest 4.7 % of the
-    # walks' diagonal, median orientation 1.2°
-    assert np.median(error) < 0.03 * extent and error.max() < 0.1 * extent
-    orientation = orientation_error_deg(
-        similarity.rotate_orientations(result.labels.orientation), truth.orientation[rows]
-    )
-    assert np.median(orientation) < 3.0
+# Reconstructing rendered frames end to end: tests/test_sfm_check.py (every tiny scene).
 
 
 # ---------------------------------------------------------------------- frames of a video

@@ -18,6 +18,7 @@ EXPECTED = [
     "05_evaluation",
     "06_attention_visualization",
     "07_benchmark",
+    "08_your_own_scene",
 ]
 ABSOLUTE_PATH = re.compile(r"(/(root|home|work|tmp|Users|usr|opt|var)/[\w.-]+)|([A-Za-z]:\\\\[\w.-]+)")
 

@@ -31,7 +31,7 @@ def test_every_tiny_scene_registers_and_lands_on_its_rendered_poses(tiny_check):
     scenes = json.loads((ensure_rendered("tiny", 0) / "scenes.json").read_text())["scenes"]
     assert [row["scene"] for row in tiny_check["scenes"]] == [scene["name"] for scene in scenes]
     for row, scene in zip(tiny_check["scenes"], scenes, strict=True):
-        assert row["images"] == scene["frames"]
+        assert row["images"] == scene["frames"] == row["registered"] + row["unregistered"]
         # measured (2 threads): 92-100 % registered, median error 0.06-1.7 % of the extent
         assert row["registered"] >= MIN_REGISTERED * row["images"], row
         assert row["median_centre_error_m"] < MAX_MEDIAN_ERROR * max(scene["extent_m"]), row
