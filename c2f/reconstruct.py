@@ -16,10 +16,11 @@ OUT_DIR --images IMAGES_DIR``). Its positions are in model units until given a s
   it all images share one SIMPLE_RADIAL camera (focal length and distortion refined).
 * **Small images.** COLMAP's mapper wants 100 inlier matches for its first image pair and 30
   to register each further image, thresholds made for images with thousands of SIFT features.
-  The ``tiny`` renders (128×96) give about 100 per image; with ``min_inliers=(30, 15)``
-  (:data:`SMALL_IMAGE_MIN_INLIERS`), the known camera and exhaustive matching, 77 % of
-  office_a's frames registered instead of 58 %, 76 % of courtyard_b's instead of 59 %, 42 % of
-  hall_d's instead of 31 % (and the defaults' hall_d model was wrong: orientations 23° off).
+  The ``tiny`` renders (128×96) give about 200 per image (about 100 before renderer 4). On
+  renderer 3's tiny scenes, with ``min_inliers=(30, 15)`` (:data:`SMALL_IMAGE_MIN_INLIERS`), the
+  known camera and exhaustive matching, 77 % of office_a's frames registered instead of 58 %,
+  76 % of courtyard_b's instead of 59 %, 42 % of hall_d's instead of 31 % (and the defaults'
+  hall_d model was wrong: orientations 23° off); renderer 4's: ``data/README.md``.
   Lower thresholds admit more wrong registrations on larger images: keep COLMAP's there.
 * **Files in ``out_dir``.** ``database.db`` (features and matches), the model (``cameras.bin``,
   ``images.bin``, ``points3D.bin``, ``rigs.bin``, ``frames.bin``) and ``reconstruct.json``, the
