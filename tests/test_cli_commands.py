@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 import cv2
+import numpy as np
 import onnx
 import pytest
 import torch
@@ -243,3 +244,18 @@ def test_reconstruct_then_prepare_colmap_give_labels_that_name_every_image(tmp_p
         assert f"{40 - registered} image(s) under {scene} not registered" in prepared.stdout
     assert "model units (up to scale)" in prepared.stdout
     assert all((data / path).is_file() for path in labels.img_path)  # train --data DATA finds every image
+
+
+def test_frames_writes_every_nth_frame_of_a_video_and_names_a_bad_option(tmp_path):
+    video = tmp_path / "walk.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(7):
+        writer.write(np.full((48, 64, 3), 30 * i, np.uint8))
+    writer.release()
+    made = run_cli("frames", video, "--out", tmp_path / "seq-01", "--every", "3", "--max-side", "32")
+    assert made.returncode == 0, made.stderr
+    assert made.stdout.strip() == f"frames: 3 written to {tmp_path / 'seq-01'}"  # frames 0, 3 and 6
+    written = sorted((tmp_path / "seq-01").glob("*.png"))
+    assert [cv2.imread(str(path)).shape for path in written] == [(24, 32, 3)] * 3
+    bad = run_cli("frames", video, "--out", tmp_path / "seq-02", "--every", "0")
+    assert bad.returncode == 2 and "--every" in bad.stderr and not (tmp_path / "seq-02").exists()
