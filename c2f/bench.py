@@ -218,7 +218,7 @@ def latency_study(
 
 def paper_model(layers: int, scenes: int, backbone: str = "efficientnet-b0") -> C2FMSTransformer:
     """The paper's model with ``layers`` layers in every encoder and decoder, for ``scenes`` scenes
-    (random weights, eval mode; Kx = 1, Kq = 2 clusters, as in Table X's first row)."""
+    (random weights, eval mode; Kx = 1, Kq = 2 clusters, as in Table X's last row)."""
     config = ModelConfig(
         num_scenes=scenes,
         position_clusters=1,

@@ -6,6 +6,7 @@ A checkpoint is a dict of tensors, numbers, strings, lists and dicts, so it load
     format        FORMAT
     model         the model's state dict, centroids included (position_centroids S×Kx×3,
                   orientation_centroids S×Kq×4)
+    clustering    the recipe of those centroids, "ours" or "authors" (c2f.clustering; absent: ours)
     model_config  the ModelConfig as a dict
     scene_names   scene index i is scene_names[i]
     train_config  the TrainConfig as a dict (training checkpoints only)
@@ -79,6 +80,7 @@ def make_checkpoint(
         "model": {key: value.detach().cpu() for key, value in model.state_dict().items()},
         "model_config": model_config,
         "scene_names": scene_names,
+        "clustering": getattr(model, "clustering", "ours"),
         **extra,
     }
     if train_config is not None:

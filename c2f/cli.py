@@ -30,7 +30,6 @@ from c2f.cli_options import (
     non_negative_int,
     positive_int,
 )
-from c2f.clustering import fit_centroids
 from c2f.config import apply_overrides, load_preset
 from c2f.data.synthetic import SYNTH_PRESETS
 from c2f.demo import run_demo
@@ -38,7 +37,7 @@ from c2f.errors import C2FError
 from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, predict_images
 from c2f.export import check_onnx, export_onnx
 from c2f.files import write_json
-from c2f.official import convert_official, load_official
+from c2f.official import convert_official, official_state_dict
 from c2f.predictor import Predictor
 from c2f.runtime import PRECISIONS, RUNTIMES, export_openvino
 from c2f.sfm_check import format_sfm_check, sfm_check
@@ -61,11 +60,17 @@ def _add_convert_official(commands) -> None:
         "convert-official",
         help="the authors' checkpoint -> a c2f checkpoint",
         description="Convert an authors' MS-Transformer or c2f state dict into our "
-        "checkpoint format; centroids come from training labels when given.",
+        "checkpoint format. A c2f file needs --labels: its centroids are refitted by the authors' "
+        "recipe (raw k-means, random_state 170, n_init 10, their centroid order).",
     )
     convert.add_argument("checkpoint", type=Path, help="the authors' .pth file")
     convert.add_argument("--out", required=True, type=Path, help="our checkpoint to write")
-    convert.add_argument("--labels", type=Path, help="training labels to fit centroids on (never test labels)")
+    convert.add_argument(
+        "--labels",
+        type=Path,
+        help="the training labels the authors' k-means was fitted on (their 7scenes_all_scenes.csv, "
+        "cambridge_four_scenes.csv); needed for a c2f file, refitted by their recipe",
+    )
     convert.add_argument("--kx", type=non_negative_int, help="position clusters (default: the checkpoint's)")
     convert.add_argument("--kq", type=non_negative_int, help="orientation clusters (default: the checkpoint's)")
     add_outlier_option(convert)
@@ -73,10 +78,10 @@ def _add_convert_official(commands) -> None:
 
 
 def _convert_official(args) -> None:
-    centroids = None
     weights = load_file(args.checkpoint, "checkpoint")  # read once, for the check and the conversion
+    config = official_state_dict(weights, source=args.checkpoint)[0]
+    labels = None
     if args.labels:
-        config = load_official(weights, source=args.checkpoint).config
         kx = config.position_clusters if args.kx is None else args.kx
         kq = config.orientation_clusters if args.kq is None else args.kq
         if (kx, kq) != (config.position_clusters, config.orientation_clusters):
@@ -87,16 +92,11 @@ def _convert_official(args) -> None:
         labels = labels_from_args(args)
         if set(labels.split) - {"train"}:
             print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
-        centroids = fit_centroids(labels, kx, kq)
-        if len(centroids.scene_names) != config.num_scenes:
-            raise C2FError(
-                f"{args.labels}: {len(centroids.scene_names)} scene(s) in the training labels, "
-                f"the checkpoint has {config.num_scenes}"
-            )
     elif args.kx is not None or args.kq is not None:
         raise C2FError("--kx / --kq need --labels (the training labels the centroids are fitted on)")
-    out = convert_official(weights, args.out, centroids=centroids, source=args.checkpoint)
-    note = "" if centroids is not None else " (no centroids: pass --labels for a c2f checkpoint)"
+    out = convert_official(weights, args.out, labels=labels, source=args.checkpoint)
+    clusters = config.position_clusters or config.orientation_clusters
+    note = " (centroids: the authors' k-means recipe on the training rows)" if clusters else " (MS-Transformer)"
     print(f"wrote {out}{note}")
 
 

@@ -5,24 +5,36 @@ orientations into ``Kq`` clusters. The model classifies which cluster a query fa
 regresses only the residual from that cluster's centroid, which is a much smaller quantity to
 learn than the full pose in a large scene.
 
-Differences from the authors' code, and why:
+Two clusterings, and which path uses which (``Centroids.clustering``):
 
-* Orientations are clustered after :func:`c2f.geometry.align_hemisphere`: ``q`` and ``-q`` are
-  the same rotation, and raw k-means would put them far apart (the authors cluster raw
-  quaternions; on their labels, where ``w >= 0``, this rarely matters, but it can split one
-  rotation into two clusters near ``w = 0``). Orientation centroids are renormalised to unit
-  length, because the mean of unit quaternions is shorter than one.
-* Orientation cluster membership uses ``|⟨q, c⟩|`` (largest absolute dot product, i.e. the
-  smallest rotation angle to the centroid), so it does not depend on the sign of ``q``.
-* The training target of a quaternion is put on its centroid's hemisphere
-  (:func:`orientation_targets`). The authors compare the label with its own sign, so a label
-  whose sign disagrees with its centroid asks the head for a residual of length ≈ 2 instead of
-  ≈ 0.2 (on their own labels: 46 redkitchen and 45 St Mary's training rows).
-* Centroids are fitted on training rows only and saved as plain arrays (``.npz`` or ``.json``),
-  never as pickles; the authors refit k-means on *test* labels when no file is given.
+* ``"authors"``: the authors' recipe, exactly. Per scene, scikit-learn
+  ``KMeans(n_clusters=K, random_state=170, n_init=10)`` (k-means++) on the *raw* training
+  positions and the *raw* quaternions as the file wrote them (no sign flip, no renormalising),
+  centroids in KMeans' own order; a pose's cluster is ``kmeans.predict`` of its raw vector, the
+  Euclidean nearest raw centroid. Their classifiers learned these ids, so every model built from
+  their weights (``c2f.official``, ``convert-official --labels``) carries these centroids, and
+  the ``authors`` evaluation protocol gives it the oracle cluster by this rule.
+* ``"ours"`` (what our training fits): orientations are clustered after
+  :func:`c2f.geometry.align_hemisphere` and the centroids renormalised to unit length with
+  ``w >= 0``; a quaternion's cluster is the largest ``|⟨q, c⟩|`` (the smallest rotation angle, so
+  it does not depend on the sign of ``q``), and its training target is put on its centroid's
+  hemisphere (:func:`orientation_targets`).
 
-k-means uses scikit-learn with ``random_state=170`` (the authors' value) and an explicit
-``n_init`` so results do not depend on the library version's default.
+Why ours differs: ``q`` and ``-q`` are one rotation, but the loss compares ``q`` with
+``c_q + Δq`` in R⁴, where the two signs are 2 apart; raw k-means and the Euclidean rule are
+sign-sensitive too. The authors' recipe is consistent on their own files: every label has
+``w >= 0``, and under their raw k-means no training row of theirs has ``⟨q, c⟩ < 0`` with its
+own centroid. Ours must also accept label files of either sign (COLMAP, other tools, our
+renderer), so it makes the clusters, the ids and the targets independent of the sign a file
+wrote. The price is other centroids wherever a scene's rotations spread far enough that the
+alignment flips some of them (about the principal axis): on the authors' labels the positions
+agree everywhere, but StMarysChurch (551 of 1,487 training quaternions flipped) gets a different
+set, ShopFacade (2 flipped) the same set with two ids swapped, redkitchen (33) centroids 2–4°
+off. Their weights must therefore always get their recipe, never ours.
+
+Both fit on training rows only and are saved as plain arrays (``.npz`` or ``.json``), never as
+pickles; the authors' test code refits k-means on *test* labels when no file is given. k-means
+takes an explicit ``n_init`` so results do not depend on the library version's default.
 """
 
 from __future__ import annotations
@@ -47,17 +59,22 @@ from c2f.geometry import (
 
 RANDOM_STATE = 170
 N_INIT = 10
+CLUSTERINGS = ("ours", "authors")  # see the module docstring
 
 
 @dataclass
 class Centroids:
-    """Cluster centres of every scene: ``position`` S×Kx×3 (metres), ``orientation`` S×Kq×4 (unit)."""
+    """Cluster centres of every scene: ``position`` S×Kx×3 (metres), ``orientation`` S×Kq×4
+    (unit for ``clustering="ours"``; raw k-means means for ``"authors"``), and the recipe that
+    made them, which also fixes how a pose is assigned to a cluster (module docstring)."""
 
     scene_names: list[str]
     position: np.ndarray
     orientation: np.ndarray
+    clustering: str = "ours"
 
     def __post_init__(self):
+        check_clustering(self.clustering)
         self.scene_names = list(self.scene_names)
         self.position = np.asarray(self.position, dtype=np.float64)
         self.orientation = np.asarray(self.orientation, dtype=np.float64)
@@ -80,6 +97,7 @@ class Centroids:
             "scene_names": self.scene_names,
             "position": self.position.tolist(),
             "orientation": self.orientation.tolist(),
+            "clustering": self.clustering,
         }
 
     @classmethod
@@ -92,7 +110,8 @@ class Centroids:
                 position = position.reshape(len(scenes), 0, 3)
             if orientation.size == 0:
                 orientation = orientation.reshape(len(scenes), 0, 4)
-            return cls(scenes, position, orientation)
+            clustering = str(data.get("clustering", "ours"))  # files before the authors' recipe: ours
+            return cls(scenes, position, orientation, clustering)
         except (KeyError, TypeError, ValueError) as error:
             raise C2FError(f"{source}: not a centroids file ({error})") from None
 
@@ -101,7 +120,13 @@ class Centroids:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix == ".npz":
-            np.savez(path, scene_names=np.array(self.scene_names), position=self.position, orientation=self.orientation)
+            np.savez(
+                path,
+                scene_names=np.array(self.scene_names),
+                position=self.position,
+                orientation=self.orientation,
+                clustering=np.array(self.clustering),
+            )
         elif path.suffix == ".json":
             write_json(path, self.to_dict())
         else:
@@ -116,7 +141,10 @@ class Centroids:
         if path.suffix == ".npz":
             try:
                 with np.load(path, allow_pickle=False) as data:
-                    return cls.from_dict({key: data[key] for key in data.files}, str(path))
+                    arrays = {key: data[key] for key in data.files}
+                    if "clustering" in arrays:
+                        arrays["clustering"] = str(arrays["clustering"])
+                    return cls.from_dict(arrays, str(path))
             except (OSError, ValueError) as error:
                 raise C2FError(f"{path}: cannot read centroids ({error})") from None
         try:
@@ -126,6 +154,12 @@ class Centroids:
         return cls.from_dict(data, str(path))
 
 
+def check_clustering(clustering: str) -> str:
+    if clustering not in CLUSTERINGS:
+        raise C2FError(f"unknown clustering '{clustering}': choose one of {', '.join(CLUSTERINGS)}")
+    return clustering
+
+
 def _kmeans(points: np.ndarray, clusters: int) -> np.ndarray:
     from sklearn.cluster import KMeans
 
@@ -133,14 +167,20 @@ def _kmeans(points: np.ndarray, clusters: int) -> np.ndarray:
 
 
 def fit_centroids(
-    labels: Labels, position_clusters: int, orientation_clusters: int, scene_names: list[str] | None = None
+    labels: Labels,
+    position_clusters: int,
+    orientation_clusters: int,
+    scene_names: list[str] | None = None,
+    clustering: str = "ours",
 ) -> Centroids:
     """One k-means per scene on the training rows of ``labels`` (rows of other splits are ignored).
 
     ``scene_names`` fixes the scene order (default: the sorted names in ``labels``); every one of
     them needs at least ``max(Kx, Kq)`` training rows. ``K = 0`` gives empty centroid arrays,
-    the plain MS-Transformer.
+    the plain MS-Transformer. ``clustering``: ``"ours"`` (hemisphere-aligned, unit centroids) or
+    ``"authors"`` (raw vectors, KMeans' order: the ids the authors' classifiers learned).
     """
+    check_clustering(clustering)
     if position_clusters < 0 or orientation_clusters < 0:
         raise C2FError(f"cluster counts must be >= 0, got Kx={position_clusters}, Kq={orientation_clusters}")
     train = labels.select(split="train") if "train" in set(labels.split) else None
@@ -162,10 +202,12 @@ def fit_centroids(
             )
         if position_clusters:
             positions[s] = _kmeans(train.position[rows], position_clusters)
-        if orientation_clusters:
+        if orientation_clusters and clustering == "authors":
+            orientations[s] = _kmeans(train.raw_orientation[rows], orientation_clusters)
+        elif orientation_clusters:
             aligned = align_hemisphere(train.orientation[rows])
             orientations[s] = _canonical_sign(normalize_quaternion(_kmeans(aligned, orientation_clusters)))
-    return Centroids(names, positions, orientations)
+    return Centroids(names, positions, orientations, clustering)
 
 
 def _canonical_sign(quaternions: np.ndarray) -> np.ndarray:
@@ -175,8 +217,10 @@ def _canonical_sign(quaternions: np.ndarray) -> np.ndarray:
 def assign_clusters(labels: Labels, centroids: Centroids) -> tuple[np.ndarray, np.ndarray]:
     """Nearest centroid of each row's own scene: ``(position_ids, orientation_ids)``, int64.
 
-    Positions by Euclidean distance; orientations by the largest ``|⟨q, c⟩|`` (smallest angle,
-    sign-invariant). With ``K = 0`` the ids are all zero and carry no meaning.
+    Positions by Euclidean distance. Orientations by the rule of ``centroids.clustering``:
+    ``"ours"``, the largest ``|⟨q, c⟩|`` (smallest angle, sign-invariant); ``"authors"``, the
+    Euclidean nearest centroid to the raw quaternion (their ``kmeans.predict``, sign-sensitive).
+    With ``K = 0`` the ids are all zero and carry no meaning.
     """
     scene_ids = labels.scene_ids(centroids.scene_names)
     position_ids = np.zeros(len(labels), dtype=np.int64)
@@ -184,7 +228,10 @@ def assign_clusters(labels: Labels, centroids: Centroids) -> tuple[np.ndarray, n
     if centroids.position_clusters:
         distances = np.linalg.norm(labels.position[:, None, :] - centroids.position[scene_ids], axis=2)
         position_ids = np.argmin(distances, axis=1)
-    if centroids.orientation_clusters:
+    if centroids.orientation_clusters and centroids.clustering == "authors":
+        distances = np.linalg.norm(labels.raw_orientation[:, None, :] - centroids.orientation[scene_ids], axis=2)
+        orientation_ids = np.argmin(distances, axis=1)
+    elif centroids.orientation_clusters:
         similarity = np.abs(np.einsum("nd,nkd->nk", labels.orientation, centroids.orientation[scene_ids]))
         orientation_ids = np.argmax(similarity, axis=1)
     return position_ids.astype(np.int64), orientation_ids.astype(np.int64)
@@ -201,10 +248,13 @@ def orientation_targets(
     the short one, whatever sign the label file used. Without orientation clusters (``Kq = 0``,
     the plain MS-Transformer) the target is :func:`c2f.geometry.canonical_quaternion` (``w >= 0``).
     Negating any label quaternion changes nothing here. ``orientation_ids`` default to
-    :func:`assign_clusters`'s.
+    :func:`assign_clusters`'s. Under the authors' clustering the target is the label with its
+    own sign, as their loss compares it.
     """
     if centroids is None or not centroids.orientation_clusters:
         return canonical_quaternion(labels.orientation)
+    if centroids.clustering == "authors":
+        return labels.orientation.copy()
     if orientation_ids is None:
         orientation_ids = assign_clusters(labels, centroids)[1]
     scene_ids = labels.scene_ids(centroids.scene_names)

@@ -1,8 +1,11 @@
 """Settings: the model's (:class:`ModelConfig`) and a training run's (:class:`TrainConfig`).
 
-Both defaults are the paper's (Sec. III-E, IV-A): EfficientNet-B0, d = 256, 6+6 layers, 4 heads,
-feed-forward 256, dropout 0.1, 1024-wide heads; Adam (β 0.9 / 0.999, ε 1e-10, weight decay 1e-4),
-lr 1e-4, batch 8, 224-pixel crops of 256-pixel images. A preset (``c2f/presets/NAME.json``)
+The defaults are the paper's (Sec. III-E, IV-A) where it gives a value: EfficientNet-B0, d = 256,
+6+6 layers, 4 heads, feed-forward 256, dropout 0.1, 1024-wide heads; Adam (β 0.9 / 0.999,
+ε 1e-10), lr 1e-4, batch 8. The rest are the authors' code, not the paper's text: weight decay
+1e-4 (the paper names none), 224-pixel crops of 256-pixel images, and the step schedule's
+γ = 0.1 every ``lr_step`` epochs, where the paper says the learning rate is halved ("reduce the
+learning rate by half every 10 epochs", Sec. IV-A; ``--set lr_gamma=0.5``). A preset (``c2f/presets/NAME.json``)
 stores only what differs from these defaults, so a reader sees at once what a recipe changes;
 ``--set FIELD=VALUE`` (:func:`apply_overrides`) changes any setting, ``model.FIELD`` (or a bare
 model field name) a model setting. Unknown names are errors that say which names exist.
@@ -123,7 +126,7 @@ class TrainConfig:
     color_jitter: list = field(default_factory=lambda: [0.5, 0.5, 0.5, 0.2])
     equalize_scenes: bool = False
     num_workers: int = -1  # data-loading processes per training process; -1: c2f.train.default_workers
-    # optimisation (Adam as the authors: beta 0.9/0.999, eps 1e-10, weight decay 1e-4)
+    # optimisation (Adam as the paper: beta 0.9/0.999, eps 1e-10; weight decay 1e-4 and gamma 0.1 as the authors' code)
     batch_size: int = 8  # the global batch: divided among the processes of a torchrun job
     precision: str = "fp32"  # TRAIN_PRECISIONS
     epochs: int = 30
@@ -138,7 +141,8 @@ class TrainConfig:
     s_x: float = 0.0
     s_q: float = -3.0
     learnable_loss_weights: bool = True
-    # initialisation and freezing (as the authors' configs: fnmatch patterns on parameter names)
+    # initialisation and freezing. freeze: fnmatch patterns of the parameters that stay FIXED (ours);
+    # the authors' freeze_exclude_phrase lists instead substrings of the names that stay trainable
     init_from: str = ""  # an MS-Transformer or c2f checkpoint, ours or the authors'
     freeze: list = field(default_factory=list)
     # bookkeeping

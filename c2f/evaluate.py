@@ -176,10 +176,20 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
 
 
 def model_centroids(model, scene_names) -> Centroids:
-    """The centroids stored in a c2f model's buffers."""
+    """The centroids stored in a c2f model's buffers, with the recipe that made them."""
     return Centroids(
-        scene_names, model.position_centroids.detach().cpu().numpy(), model.orientation_centroids.detach().cpu().numpy()
+        scene_names,
+        model.position_centroids.detach().cpu().numpy(),
+        model.orientation_centroids.detach().cpu().numpy(),
+        getattr(model, "clustering", "ours"),
     )
+
+
+def oracle_targets(table: Labels, model, scene_names):
+    """What the authors' protocol hands ``model`` for each row: the true pose's cluster in the
+    true scene, by the rule of the model's centroids (:func:`c2f.clustering.assign_clusters`:
+    their ``kmeans.predict`` for their weights, ours for our training)."""
+    return cluster_targets(table, model_centroids(model, scene_names))
 
 
 def evaluate_model(
@@ -199,7 +209,7 @@ def evaluate_model(
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     if split is not None:
         table = table.select(split=split)
-    targets = cluster_targets(table, model_centroids(model, scene_names)) if protocol == "authors" else None
+    targets = oracle_targets(table, model, scene_names) if protocol == "authors" else None
     dataset = PoseDataset(
         table, data_root, train=False, scene_names=scene_names, targets=targets, resize=resize, crop=crop
     )

@@ -71,6 +71,10 @@ class PreparedModel(nn.Module):
     def orientation_centroids(self):
         return self.model.orientation_centroids
 
+    @property
+    def clustering(self):
+        return self.model.clustering
+
     def train(self, mode: bool = True):
         if mode:
             raise RuntimeError(

@@ -12,7 +12,7 @@ from torch import nn
 from c2f.checkpoint import load_file, upgrade
 from c2f.config import TrainConfig
 from c2f.errors import C2FError
-from c2f.official import OFFICIAL_HEADS, load_official
+from c2f.official import OFFICIAL_HEADS, official_state_dict
 
 SCENE_QUERIES = ("position_scene_queries.weight", "orientation_scene_queries.weight")
 
@@ -23,7 +23,7 @@ def read_init_checkpoint(path: str, scene_names: list[str]) -> tuple[dict, int]:
     MS-Transformer / c2f weights (8 heads; their scene order, the sorted names, is assumed)."""
     raw = load_file(path, "init_from checkpoint")
     if not (isinstance(raw, dict) and "model" in raw and ("model_config" in raw or "config" in raw)):
-        return load_official(raw, source=path).state_dict(), OFFICIAL_HEADS  # the authors' layout
+        return official_state_dict(raw, source=path)[1], OFFICIAL_HEADS  # the authors' layout
     ours = upgrade(raw, path)
     state = dict(ours["model"])
     if list(ours["scene_names"]) != list(scene_names):

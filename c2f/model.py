@@ -117,6 +117,9 @@ class C2FMSTransformer(nn.Module):
         self.orientation_head = RegressionHead(d, config.head_hidden, 4)
         self.register_buffer("position_centroids", torch.zeros(config.num_scenes, kx, 3))
         self.register_buffer("orientation_centroids", torch.zeros(config.num_scenes, kq, 4))
+        # which k-means recipe made the centroids (c2f.clustering): "authors" for their weights,
+        # whose classifiers learned those ids; it also fixes the oracle rule of the authors' protocol
+        self.clustering = "ours"
 
     def _transformer(self, encoder_layers, decoder_layers):
         config = self.config
@@ -332,5 +335,6 @@ def model_from_checkpoint(checkpoint: dict, source="checkpoint"):
     if unexpected:
         raise at(source, "not a weight of this model", field=f"model.{unexpected[0]}")
     model.load_state_dict(state_dict)
+    model.clustering = str(checkpoint.get("clustering", "ours"))  # files from before the field: ours
     model.eval()
     return model

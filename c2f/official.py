@@ -10,9 +10,12 @@ stacks, the feed-forward width and the head width. Two things cannot:
 - the number of attention heads (every head count gives the same shapes). Their models run
   PyTorch's default of 8 (their ``nheads`` setting is never read), so we build 8.
 - the centroids. The authors keep them outside the model, in per-scene scikit-learn k-means
-  files; pass them in (per scene, S×K×3 / S×K×4, or one set K×3 / K×4 that every scene then
-  shares). Without them the centroids are zeros and the poses are the residuals alone, which
-  is meaningless for K > 0: set them with ``model.set_centroids`` before use.
+  files fitted on the training labels their commands train on. Pass those labels
+  (``labels=``), and :func:`load_official` fits the authors' own recipe
+  (:func:`c2f.clustering.fit_centroids` with ``clustering="authors"``: raw vectors,
+  ``random_state=170``, ``n_init=10``, KMeans' centroid order, so that class i of their
+  classifier is centroid i); or pass the centroid arrays themselves. A c2f file (K > 0) without
+  either is refused: its poses would be residuals added to zeros.
 
 The backbone keys for blocks 11-15, ``_conv_head``, ``_bn1`` and ``_fc`` (4.46 M parameters
 the authors compute and never use) are dropped, as are ``num_batches_tracked`` counters our
@@ -24,6 +27,8 @@ import re
 import torch
 
 from c2f.checkpoint import load_file, make_checkpoint, save_atomic
+from c2f.clustering import fit_centroids
+from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError, at
 from c2f.model import C2FMSTransformer, ModelConfig
 
@@ -186,23 +191,12 @@ def _set_official_centroids(model, position_centroids, orientation_centroids, so
             raise at(source, str(error), field=name) from None
 
 
-def load_official(
-    path_or_state_dict, position_centroids=None, orientation_centroids=None, heads=OFFICIAL_HEADS, source=None
-):
-    """Build our model from the authors' MS-Transformer or c2f-MS-Transformer weights (eval mode).
-
-    ``path_or_state_dict``: a ``.pth`` path (read with ``weights_only=True``; a dict wrapping the
-    state dict under ``model`` or ``state_dict`` is fine) or the state dict itself. A file without
-    ``t_cluster_embed`` / ``rot_cluster_embed`` (MS-Transformer) gives a Kx = Kq = 0 model.
-    ``position_centroids`` / ``orientation_centroids``: arrays (S, K, 3) / (S, K, 4) per scene, or
-    (K, 3) / (K, 4) shared by every scene (as when the authors evaluate one scene with one
-    centroid file); None leaves zeros, which the caller must replace (``model.set_centroids``).
-    Anything that is not such a state dict raises a C2FError naming the source and the key.
-    """
+def official_state_dict(path_or_state_dict, heads=OFFICIAL_HEADS, source=None):
+    """``(ModelConfig, state dict in our names)`` of the authors' weights, centroids left out
+    (zeros): what ``init_from`` copies, and what :func:`load_official` completes."""
     state_dict, source = _read_state_dict(path_or_state_dict, source)
     config = infer_official_config(state_dict, source, heads)
-    model = C2FMSTransformer(config)
-    expected = model.state_dict()
+    expected = C2FMSTransformer(config).state_dict()
     mapped = {}
     for key, value in state_dict.items():
         try:
@@ -222,13 +216,81 @@ def load_official(
                 field=key,
             )
         mapped[ours] = value
-    centroid_keys = {"position_centroids", "orientation_centroids"}
-    for ours in expected:
-        if ours not in mapped and ours not in centroid_keys and not ours.endswith("num_batches_tracked"):
-            theirs = _official_name(ours)
-            raise at(source, "missing", field=theirs)
-    model.load_state_dict(mapped, strict=False)
+    for ours, value in expected.items():
+        if ours in mapped or ours.endswith("num_batches_tracked"):
+            continue
+        if ours in ("position_centroids", "orientation_centroids"):
+            mapped[ours] = value  # zeros: the authors keep the centroids outside the model
+            continue
+        raise at(source, "missing", field=_official_name(ours))
+    return config, mapped
+
+
+def official_centroids(labels, config: ModelConfig, source="labels", outliers: str = "error"):
+    """The authors' centroids of a model of ``config``, fitted on the *training* rows of ``labels``
+    (a labels file or table: the file their commands trained on) by their recipe."""
+    table = labels if isinstance(labels, Labels) else read_labels(labels, outliers=outliers)
+    centroids = fit_centroids(table, config.position_clusters, config.orientation_clusters, clustering="authors")
+    if len(centroids.scene_names) != config.num_scenes:
+        raise C2FError(
+            f"{table.source}: {len(centroids.scene_names)} scene(s) in the training labels, "
+            f"the checkpoint {source} has {config.num_scenes}"
+        )
+    return centroids
+
+
+def load_official(
+    path_or_state_dict,
+    position_centroids=None,
+    orientation_centroids=None,
+    heads=OFFICIAL_HEADS,
+    source=None,
+    labels=None,
+):
+    """Build our model from the authors' MS-Transformer or c2f-MS-Transformer weights (eval mode).
+
+    ``path_or_state_dict``: a ``.pth`` path (read with ``weights_only=True``; a dict wrapping the
+    state dict under ``model`` or ``state_dict`` is fine) or the state dict itself. A file without
+    ``t_cluster_embed`` / ``rot_cluster_embed`` (MS-Transformer) gives a Kx = Kq = 0 model that
+    needs no centroids. A c2f file needs them, one of two ways:
+
+    - ``labels``: the training labels (file or table) the authors' k-means was fitted on, e.g.
+      their ``7scenes_all_scenes.csv``; the centroids are refitted by their recipe
+      (:func:`official_centroids`; scenes in sorted order, as their scene ids);
+    - ``position_centroids`` / ``orientation_centroids``: arrays (S, K, 3) / (S, K, 4) per scene,
+      or (K, 3) / (K, 4) shared by every scene (as when the authors evaluate one scene with one
+      centroid file), taken as the authors' (``model.clustering = "authors"``).
+
+    Anything that is not such a state dict, and a c2f file given no centroids, raise a
+    C2FError naming the source (and the key).
+    """
+    source = source if source is not None or isinstance(path_or_state_dict, dict) else str(path_or_state_dict)
+    config, state_dict = official_state_dict(path_or_state_dict, heads, source)
+    source = source or "official state dict"
+    if labels is not None:
+        if position_centroids is not None or orientation_centroids is not None:
+            raise ValueError("pass either labels or position_centroids/orientation_centroids, not both")
+        centroids = official_centroids(labels, config, source)
+        position_centroids, orientation_centroids = centroids.position, centroids.orientation
+    missing = [
+        name
+        for name, clusters, value in (
+            ("position", config.position_clusters, position_centroids),
+            ("orientation", config.orientation_clusters, orientation_centroids),
+        )
+        if clusters and value is None
+    ]
+    if missing:
+        raise C2FError(
+            f"{source}: a c2f-MS-Transformer checkpoint (Kx={config.position_clusters}, "
+            f"Kq={config.orientation_clusters}) carries no {' or '.join(missing)} centroids: give the training "
+            "labels the authors fitted their k-means on (convert-official --labels TRAIN.csv, "
+            "load_official(..., labels=TRAIN.csv))"
+        )
+    model = C2FMSTransformer(config)
+    model.load_state_dict(state_dict)
     _set_official_centroids(model, position_centroids, orientation_centroids, source)
+    model.clustering = "authors"
     model.eval()
     return model
 
@@ -260,24 +322,36 @@ def convert_official(
     scene_names=None,
     centroids=None,
     source=None,
+    labels=None,
 ):
     """Convert an authors' checkpoint into ours (see :mod:`c2f.checkpoint`); returns ``out_path``.
 
     ``checkpoint_path``: their ``.pth`` file, or what :func:`c2f.checkpoint.load_file` read from
     it (then ``source`` names the file, for messages and the record in the converted file).
-    Centroids as in :func:`load_official`, or ``centroids``: a :class:`c2f.clustering.Centroids`
-    (anything with ``position``, ``orientation`` and ``scene_names``), which also supplies the
-    scene names when ``scene_names`` is None. The written file loads with ``torch.load(out_path,
-    weights_only=True)`` and :meth:`c2f.predictor.Predictor.from_checkpoint`; its config records
-    heads = 8, as the authors ran.
+    The centroids of a c2f file, one of: ``labels`` (the training labels their k-means was fitted
+    on; see :func:`load_official`), whose sorted scene names become the checkpoint's; arrays as
+    in :func:`load_official`; or ``centroids``, a :class:`c2f.clustering.Centroids` of
+    ``clustering="authors"``, which also supplies the scene names when ``scene_names`` is None.
+    The written file loads with ``torch.load(out_path, weights_only=True)`` and
+    :meth:`c2f.predictor.Predictor.from_checkpoint`; it records heads = 8, as the authors ran,
+    and ``clustering = "authors"``.
     """
+    source = str(checkpoint_path) if source is None and not isinstance(checkpoint_path, dict) else source
+    arrays = position_centroids is not None or orientation_centroids is not None
+    if (labels is not None) + (centroids is not None) + arrays > 1:
+        raise ValueError("pass one of labels, centroids or position_centroids/orientation_centroids")
     if centroids is not None:
-        if position_centroids is not None or orientation_centroids is not None:
-            raise ValueError("pass either centroids or position_centroids/orientation_centroids, not both")
+        if centroids.clustering != "authors":
+            raise C2FError(
+                f"{source}: the authors' classifiers learned the ids of their own k-means: fit the centroids "
+                "with clustering='authors' (or pass labels)"
+            )
         position_centroids, orientation_centroids = centroids.position, centroids.orientation
         scene_names = list(centroids.scene_names) if scene_names is None else scene_names
-    source = str(checkpoint_path) if source is None and not isinstance(checkpoint_path, dict) else source
-    model = load_official(checkpoint_path, position_centroids, orientation_centroids, source=source)
+    if labels is not None:
+        labels = labels if isinstance(labels, Labels) else read_labels(labels)
+        scene_names = labels.select(split="train").scene_names if scene_names is None else scene_names
+    model = load_official(checkpoint_path, position_centroids, orientation_centroids, source=source, labels=labels)
     if scene_names is not None and len(scene_names) != model.config.num_scenes:
         raise C2FError(
             f"{source}: {len(scene_names)} scene names given for a model of {model.config.num_scenes} scenes"

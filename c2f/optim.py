@@ -1,9 +1,11 @@
 """Freezing and the optimiser, one way for training, the baselines and the benchmarks.
 
-As the authors' code: ``freeze`` patterns (fnmatch on parameter names) stop those parameters
-from training, and a part whose parameters are all frozen runs in eval mode, so its BatchNorm
-statistics stay fixed and its dropout is off. Adam with the paper's β, ε and weight decay,
-and a step schedule that multiplies the learning rate by ``lr_gamma`` every ``lr_step`` epochs
+``freeze`` lists fnmatch patterns of the parameter names that stop training (our setting; the
+authors' ``freeze: true`` with ``freeze_exclude_phrase`` works the other way round: a list of
+substrings, and every parameter whose name holds none of them is frozen). As in the authors'
+code, a part whose parameters are all frozen runs in eval mode, so its BatchNorm statistics stay
+fixed and its dropout is off. Adam with the paper's β and ε and the authors' weight decay (the
+paper names none), and a step schedule that multiplies the learning rate by ``lr_gamma`` every ``lr_step`` epochs
 (or steps, for the per-scene baselines).
 """
 

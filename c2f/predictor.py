@@ -66,6 +66,18 @@ def unit_quaternion_pose(pose: torch.Tensor) -> torch.Tensor:
     return pose
 
 
+def _refuse_missing_centroids(model, source) -> None:
+    """A c2f model whose centroids are all zero (an authors' file converted without labels by an
+    older c2f) would return residuals as poses: refuse it with the way out."""
+    for name in ("position_centroids", "orientation_centroids"):
+        centroids = getattr(model, name)
+        if centroids.numel() and not bool(centroids.any()):
+            raise C2FError(
+                f"{source}: {name} are all zero (an authors' checkpoint converted without its labels?): "
+                "convert the authors' file again with convert-official --labels TRAIN.csv"
+            )
+
+
 class Predictor:
     """A model in eval mode (a :class:`c2f.inference.PreparedModel` when a dtype was asked for, a
     :class:`c2f.runtime.CompiledModel` from :func:`c2f.evaluate.load_predictor`) and
@@ -97,6 +109,7 @@ class Predictor:
             source = str(checkpoint)
             checkpoint = read_checkpoint(checkpoint)
         model = model_from_checkpoint(checkpoint, source).to(device)
+        _refuse_missing_centroids(model, source)
         if dtype is not None:
             model = prepare_for_inference(model, dtype)
         # Converted and model-only files have no training settings: the paper's sizes.

@@ -16,8 +16,9 @@ def test_a_checkpoint_holds_the_model_its_settings_and_scene_names(tmp_path):
     )
     assert not list(path.parent.glob(".*.tmp"))  # the temporary file was renamed, not left behind
     checkpoint = read_checkpoint(path)
-    assert set(checkpoint) == {"format", "model", "model_config", "scene_names", "train_config", "resume"}
+    assert set(checkpoint) == {"format", "model", "model_config", "scene_names", "clustering", "train_config", "resume"}
     assert checkpoint["format"] == FORMAT and checkpoint["scene_names"] == ["a", "b"]
+    assert checkpoint["clustering"] == "ours"  # our training's recipe (c2f.clustering)
     rebuilt = model_from_checkpoint(checkpoint)
     for key, value in model.state_dict().items():
         assert torch.equal(rebuilt.state_dict()[key], value), key

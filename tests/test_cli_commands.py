@@ -177,19 +177,23 @@ def poses(model, images) -> torch.Tensor:
         return model(images)["pose"]
 
 
-def test_convert_official_without_labels_keeps_the_weights_and_no_centroids(official, tmp_path):
-    result = run_cli("convert-official", OFFICIAL, "--out", tmp_path / "c2f.pt")
-    assert result.returncode == 0, result.stderr
-    assert "no centroids: pass --labels" in result.stdout
-    checkpoint = read_checkpoint(tmp_path / "c2f.pt")
-    assert checkpoint["model"]["position_centroids"].abs().max() == 0
-    images = official["inputs"]["img"][:1]  # the authors' first test image (one: a 224 px forward takes a second)
-    expected = poses(load_official(OFFICIAL), images)
-    assert torch.equal(poses(Predictor.from_checkpoint(checkpoint).model, images), expected)
+def test_convert_official_refuses_a_c2f_file_without_labels_and_converts_ms_transformer(official, tmp_path):
+    # a c2f file (K > 0) has no centroids of its own: its poses would be residuals added to zeros
+    refused = run_cli("convert-official", OFFICIAL, "--out", tmp_path / "c2f.pt")
+    one_line_error(refused, "carries no position or orientation centroids: give the training labels")
+    assert "--labels TRAIN.csv" in refused.stderr and not (tmp_path / "c2f.pt").exists()
     one_line_error(
         run_cli("convert-official", OFFICIAL, "--out", tmp_path / "k.pt", "--kx", 2), "--kx / --kq need --labels"
     )
     assert not (tmp_path / "k.pt").exists()
+    # an MS-Transformer file (no cluster classifiers) needs none
+    ms_transformer = {key: value for key, value in official["state_dict"].items() if "cluster_embed" not in key}
+    torch.save(ms_transformer, tmp_path / "ms.pth")
+    result = run_cli("convert-official", tmp_path / "ms.pth", "--out", tmp_path / "ms.pt")
+    assert result.returncode == 0, result.stderr
+    images = official["inputs"]["img"][:1]  # the authors' first test image (one: a 224 px forward takes a second)
+    expected = poses(load_official(ms_transformer), images)
+    assert torch.equal(poses(Predictor.from_checkpoint(tmp_path / "ms.pt").model, images), expected)
 
 
 @pytest.mark.slow
@@ -205,8 +209,9 @@ def test_convert_official_with_labels_fits_their_centroids(official, tmp_path):
     assert result.returncode == 0, result.stderr
     checkpoint = read_checkpoint(tmp_path / "c2f.pt")
     assert checkpoint["scene_names"] == ["chess", "fire", "heads"]
-    centroids = fit_centroids(read_labels(tmp_path / "train.csv"), 2, 2)
+    centroids = fit_centroids(read_labels(tmp_path / "train.csv"), 2, 2, clustering="authors")
     expected_model = load_official(OFFICIAL, centroids.position, centroids.orientation)
+    assert checkpoint["clustering"] == "authors"
     images = official["inputs"]["img"][:1]
     got = poses(Predictor.from_checkpoint(checkpoint).model, images)
     torch.testing.assert_close(got, poses(expected_model, images), rtol=0, atol=1e-6)

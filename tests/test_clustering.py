@@ -132,8 +132,13 @@ def test_quantisation_error_on_the_authors_labels(reference_dir):
     [("7scenes_redkitchen_train.csv", 1, 2, 46), ("cambridge_StMarysChurch_train.csv", 4, 4, 45)],
 )
 def test_orientation_targets_lie_on_their_centroids_hemisphere(reference_dir, name, kx, kq, opposite):
-    """With the authors' K per data set; their raw labels put ``opposite`` rows on the far side."""
+    """With the authors' K per data set: the labels as written put ``opposite`` rows on the far
+    side of *our* hemisphere-aligned centroids, none on the far side of the authors' raw ones."""
     labels = read_labels(reference_dir / "labels" / name)
+    authors = fit_centroids(labels, kx, kq, clustering="authors")
+    authors_ids = assign_clusters(labels, authors)[1]
+    theirs = authors.orientation[labels.scene_ids(authors.scene_names), authors_ids]
+    assert int((np.sum(labels.raw_orientation * theirs, axis=1) < 0).sum()) == 0
     centroids = fit_centroids(labels, kx, kq)
     _, orientation_ids = assign_clusters(labels, centroids)
     assigned = centroids.orientation[labels.scene_ids(centroids.scene_names), orientation_ids]

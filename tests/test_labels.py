@@ -213,7 +213,12 @@ def corrupt_row(path):
 
 def test_outlier_rule_flags_only_the_corrupt_greatcourt_row(reference_dir):
     files = sorted((reference_dir / "labels").glob("*.csv"))
-    assert len(files) == 26
+    # a train and a test file per scene (7 + 6), and the two all-scenes training files
+    assert len(files) == 28
+    assert {path.name for path in files if not path.name.endswith(("_train.csv", "_test.csv"))} == {
+        "7scenes_all_scenes.csv",
+        "cambridge_four_scenes.csv",
+    }
     for path in files:
         outliers = find_pose_outliers(read_labels(path, outliers="keep"))
         if path.name != CORRUPT_FILE:

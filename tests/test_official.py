@@ -112,7 +112,7 @@ def test_seven_scenes_layout_gives_the_used_parameter_count(layout):
         key: torch.zeros(shape, dtype=torch.long) if key.endswith("num_batches_tracked") else torch.randn(shape)
         for key, shape in layout.items()
     }
-    model = load_official(state_dict)
+    model = load_official(state_dict, labels=REFERENCE / "labels" / "7scenes_all_scenes.csv")
     config = model.config
     assert (config.num_scenes, config.position_clusters, config.orientation_clusters) == (7, 1, 2)
     assert (
@@ -182,16 +182,24 @@ def test_ms_transformer_weights_give_a_cluster_free_model(reference, reference_r
 def test_centroids_per_scene_or_shared(reference):
     state_dict = reference["state_dict"]
     shared = reference["inputs"]["position_centroids"]  # (2, 3): every scene gets it
-    model = load_official(state_dict, position_centroids=shared)
+    per_scene = torch.randn(3, 2, 4).numpy()
+    model = load_official(state_dict, position_centroids=shared, orientation_centroids=per_scene)
     assert model.position_centroids.shape == (3, 2, 3)
     for scene in range(3):
         assert torch.equal(model.position_centroids[scene], shared)
-    assert torch.equal(model.orientation_centroids, torch.zeros(3, 2, 4))  # absent: zeros
-    per_scene = torch.randn(3, 2, 4).numpy()
-    model = load_official(state_dict, orientation_centroids=per_scene)
     assert torch.equal(model.orientation_centroids, torch.from_numpy(per_scene))
+    assert model.clustering == "authors"
     with pytest.raises(C2FError, match="'orientation_centroids'"):
-        load_official(state_dict, orientation_centroids=torch.zeros(3, 5, 4))
+        load_official(state_dict, position_centroids=shared, orientation_centroids=torch.zeros(3, 5, 4))
+
+
+def test_a_c2f_file_without_centroids_is_refused_with_the_way_to_give_them(reference):
+    state_dict = reference["state_dict"]
+    with pytest.raises(C2FError, match=r"Kx=2, Kq=2\) carries no position or orientation centroids.*--labels"):
+        load_official(state_dict)
+    # half of them is no better: the other half would be zeros
+    with pytest.raises(C2FError, match="carries no orientation centroids"):
+        load_official(state_dict, position_centroids=reference["inputs"]["position_centroids"])
 
 
 def test_paths_and_wrapped_state_dicts_load(reference, tmp_path):
@@ -199,7 +207,8 @@ def test_paths_and_wrapped_state_dicts_load(reference, tmp_path):
     torch.save({"model": state_dict}, tmp_path / "wrapped.pth")
     torch.save(state_dict, tmp_path / "plain.pth")
     for source in (tmp_path / "wrapped.pth", str(tmp_path / "plain.pth"), {"state_dict": state_dict}):
-        model = load_official(source)
+        inputs = reference["inputs"]
+        model = load_official(source, inputs["position_centroids"], inputs["orientation_centroids"])
         assert torch.equal(model.scene_classifier.weight, state_dict["scene_embed.weight"])
 
 
@@ -252,15 +261,26 @@ def test_convert_official_writes_a_weights_only_checkpoint(reference, reference_
         outputs = model(reference["inputs"]["img"])
     expected, _ = reference_run
     torch.testing.assert_close(outputs["pose"], expected["pose"], rtol=0, atol=0)
+    assert checkpoint["clustering"] == "authors"
     with pytest.raises(C2FError, match="2 scene names"):
-        convert_official(tmp_path / "official.pth", tmp_path / "bad.pt", scene_names=["a", "b"])
+        convert_official(
+            tmp_path / "official.pth",
+            tmp_path / "bad.pt",
+            reference["inputs"]["position_centroids"],
+            reference["inputs"]["orientation_centroids"],
+            scene_names=["a", "b"],
+        )
 
 
 def test_convert_official_takes_a_centroids_object(reference, tmp_path):
     torch.save(reference["state_dict"], tmp_path / "official.pth")
     position = torch.randn(3, 2, 3).double().numpy()
     orientation = torch.randn(3, 2, 4).double().numpy()
-    centroids = Centroids(["a", "b", "c"], position, orientation)
+    with pytest.raises(C2FError, match="clustering='authors'"):  # our recipe's ids are not the ones they learned
+        convert_official(
+            tmp_path / "official.pth", tmp_path / "x.pt", centroids=Centroids(["a", "b", "c"], position, orientation)
+        )
+    centroids = Centroids(["a", "b", "c"], position, orientation, clustering="authors")
     out = convert_official(tmp_path / "official.pth", tmp_path / "converted.pt", centroids=centroids)
     checkpoint = torch.load(out, weights_only=True)
     assert checkpoint["scene_names"] == ["a", "b", "c"]

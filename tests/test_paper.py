@@ -235,3 +235,18 @@ def test_median_error_helper():
         "c2f-MS-Transformer w/o init",
         "c2f-MS-Transformer",
     ]
+
+
+def test_the_readme_headline_states_the_papers_numbers():
+    """The README's headline claims quote c2f.paper's values (Tables XI, XII), none typed from memory."""
+    readme = (REPO_ROOT / "README.md").read_text()
+    headline = readme[readme.index("**The paper's headline claims**") :].split("\n\n")[0]
+    at_1000 = paper.SCALABILITY[1000]
+    expected = [
+        f"{paper.MODEL_SIZE_MB[6]} MB",
+        f"{paper.MODEL_SIZE_MB[2]} MB with\n2+2",
+        f"{at_1000[6][1]} MB, {at_1000[2][1]} MB at\n1000 scenes",
+        f"{paper.TRT_RUNTIME_MS} ms per image",
+    ]
+    for text in expected:
+        assert text in headline, text

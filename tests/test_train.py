@@ -17,7 +17,7 @@ from c2f.checkpoint import read_checkpoint as load_checkpoint
 from c2f.data.labels import read_labels, write_labels
 from c2f.errors import C2FError
 from c2f.model import model_from_checkpoint
-from c2f.official import load_official
+from c2f.official import official_state_dict
 from c2f.train import apply_overrides, load_preset, read_metrics, train
 
 
@@ -74,7 +74,8 @@ def test_short_training_lowers_the_loss(mini_data, tmp_path):
     ):
         assert key in metrics[-1]
     checkpoint = load_checkpoint(last)
-    assert set(checkpoint) == {"format", "model", "model_config", "train_config", "scene_names", "resume"}
+    assert set(checkpoint) == {"format", "model", "model_config", "train_config", "scene_names", "clustering", "resume"}
+    assert checkpoint["clustering"] == "ours"
     assert set(checkpoint["resume"]) == {
         "optimizer",
         "scheduler",
@@ -293,7 +294,7 @@ def run_from_authors_weights(mini_data, tmp_path_factory):
     assert config.model.heads == 4
     lines = []
     last = train(config, mini_data, mini_data / "train.csv", folder / "run", log=lines.append)
-    return load_official(reference["state_dict"]).state_dict(), load_checkpoint(last), lines
+    return official_state_dict(reference["state_dict"])[1], load_checkpoint(last), lines
 
 
 def test_initialising_from_the_authors_weights_keeps_their_8_heads(run_from_authors_weights):

@@ -18,8 +18,9 @@ camera 3.4e9 m from its scene, which drags a one-cluster centroid thousands of k
 therefore checks every scene (all splits together) with a robust rule, :func:`find_pose_outliers`:
 a row is an outlier when its distance to the scene's per-axis median position exceeds
 ``OUTLIER_FACTOR`` × the 90th percentile of those distances. The median and the percentile
-ignore a few wild rows; on the authors' 26 files the largest legitimate ratio max/p90 is 1.6
-(chess) and the corrupt row's is 6.8e7, so a factor of 10 leaves wide margins both ways. Such
+ignore a few wild rows; on the authors' 26 per-scene files (and 2 all-scenes ones) the largest
+legitimate ratio max/p90 is 1.6 (chess) and the corrupt row's is 6.8e7, so a factor of 10 leaves
+wide margins both ways. Such
 rows are an error by default; ``read_labels(..., outliers="drop")`` removes and records them.
 """
 
@@ -119,6 +120,12 @@ class Labels:
     def scene_names(self) -> list[str]:
         """Sorted unique scene names: scene index i is ``scene_names[i]``, as in the authors' code."""
         return sorted(set(self.scene))
+
+    @property
+    def raw_orientation(self) -> np.ndarray:
+        """N×4 quaternions as the file wrote them (before normalisation): the authors' k-means
+        clusters these (:func:`c2f.clustering.fit_centroids` with ``clustering="authors"``)."""
+        return self.orientation * self.quaternion_norm[:, None]
 
     @property
     def poses(self) -> np.ndarray:
