@@ -3,7 +3,7 @@
 The package reads top-down: :mod:`c2f.geometry` (poses), :mod:`c2f.data` (labels, readers,
 renderer, Dataset), :mod:`c2f.clustering` (per-scene centroids), :mod:`c2f.backbone`,
 :mod:`c2f.transformer`, :mod:`c2f.model`, :mod:`c2f.loss`, :mod:`c2f.checkpoint`,
-:mod:`c2f.train`, :mod:`c2f.inference` and :mod:`c2f.predictor` (running a trained model),
+:mod:`c2f.train`, :mod:`c2f.deploy.inference` and :mod:`c2f.predictor` (running a trained model),
 :mod:`c2f.evaluate`, :mod:`c2f.official` (the authors' checkpoints). The names below are
 imported on first use, so that ``import c2f`` (and every ``import c2f.x``) stays light.
 """

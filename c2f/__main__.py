@@ -1,3 +1,3 @@
-from c2f.cli import main
+from c2f.cli.main import main
 
 raise SystemExit(main())

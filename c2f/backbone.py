@@ -25,11 +25,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from c2f.checkpoint import load_file
+from c2f.checkpoint import load_file, state_dict_in
+from c2f.data import IMAGENET_MEAN, IMAGENET_STD
 from c2f.errors import C2FError, at
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 BATCH_NORM_EPS = 1e-3
 BATCH_NORM_MOMENTUM = 0.01
@@ -362,19 +360,6 @@ def backbone_state_dict_from_efficientnet(state_dict, endpoints=DEFAULT_ENDPOINT
     return kept
 
 
-def read_state_dict_file(path):
-    """Load a weights file (a state dict, or a dict holding one under 'state_dict' or 'model')."""
-    loaded = load_file(path, "weights file")
-    if isinstance(loaded, dict):
-        for wrapper in ("state_dict", "model"):
-            if isinstance(loaded.get(wrapper), dict):
-                loaded = loaded[wrapper]
-                break
-    if not isinstance(loaded, dict) or not all(torch.is_tensor(value) for value in loaded.values()):
-        raise at(path, "expected a state dict of tensors (or a dict with 'state_dict' or 'model')")
-    return loaded
-
-
 def load_efficientnet_weights(module, state_dict, source):
     """Load an efficientnet_pytorch-layout state dict into ``module``, strictly.
 
@@ -445,7 +430,7 @@ def _load_pretrained(module, name, pretrained):
         path = lite0_weights_path()
     else:
         path = pretrained
-    return load_efficientnet_weights(module, read_state_dict_file(path), path)
+    return load_efficientnet_weights(module, state_dict_in(load_file(path, "weights file"), path), path)
 
 
 def build_backbone(name, pretrained=False, endpoints=DEFAULT_ENDPOINTS):

@@ -45,6 +45,23 @@ def load_file(path, what: str = "checkpoint", map_location="cpu"):
         ) from None
 
 
+def state_dict_in(loaded, source) -> dict:
+    """The state dict in what a weights file held: the dict itself, or the one it holds under
+    ``model`` or ``state_dict`` (our checkpoints, the usual training wrappers). Anything else is
+    a C2FError naming ``source`` (and the key that is not a tensor)."""
+    if isinstance(loaded, dict):
+        for wrapper in ("model", "state_dict"):
+            if isinstance(loaded.get(wrapper), dict):
+                loaded = loaded[wrapper]
+                break
+    if not isinstance(loaded, dict) or not loaded:
+        raise C2FError(f"{source}: expected a state dict (or a dict holding one under 'model' or 'state_dict')")
+    for key, value in loaded.items():
+        if not torch.is_tensor(value):
+            raise at(source, f"expected a tensor, got {type(value).__name__} (not a state dict?)", field=key)
+    return loaded
+
+
 def save_atomic(obj, path) -> Path:
     """``torch.save`` to a temporary file beside ``path``, flush it to disk, then rename over ``path``:
     a run killed at any moment leaves the old file or the new one, never half of one."""

@@ -260,13 +260,6 @@ def load_preset(name_or_path: str) -> TrainConfig:
     return TrainConfig.from_dict(values, source=str(path))
 
 
-def preset_changes(config: TrainConfig) -> dict:
-    """The settings of ``config`` that differ from the defaults: what a preset file stores."""
-    changes = {k: v for k, v in config.to_dict().items() if k != "model" and v != getattr(TrainConfig(), k)}
-    model = {k: v for k, v in config.model.to_dict().items() if v != getattr(ModelConfig(), k)}
-    return {**changes, "model": model} if model else changes
-
-
 def _parse_value(text: str, current):
     """Read ``text`` as JSON when it parses (numbers, true/false, lists), else as a string."""
     try:

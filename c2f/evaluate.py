@@ -16,10 +16,9 @@ Metrics per scene, as the paper's tables: median position error (m) and median o
 images within the usual thresholds. ``average`` is the mean of the per-scene values (the
 paper's "average" row), not a median over all images pooled.
 
-Devices: the PyTorch model runs on ``device`` (``auto``: CUDA when available, else the CPU; see
-:func:`c2f.predictor.resolve_device`); the compiled runtimes of :mod:`c2f.runtime` run on the
-CPU only, so with a runtime ``auto`` means the CPU and any other device is an error. The report
-records the device, and its forward-pass time waits for the device (:func:`c2f.predictor.synchronize`).
+Devices: a :class:`c2f.predictor.Predictor` runs where it was built (its runtime decides: the
+compiled ones run on the CPU only). The report records the device, and its forward-pass time
+waits for the device (:func:`c2f.engine.devices.synchronize`).
 """
 
 from __future__ import annotations
@@ -35,13 +34,12 @@ from tqdm import tqdm  # the text bar: a notebook keeps its final state (a widge
 from c2f.clustering import Centroids, cluster_targets
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import Labels, read_labels
+from c2f.engine.devices import synchronize
 from c2f.errors import C2FError
 from c2f.files import write_json
 from c2f.geometry import orientation_error_deg, position_error
-from c2f.predictor import Predictor, resolve_device, synchronize, unit_quaternion_pose
-from c2f.runtime import calibration_images, compile_model
+from c2f.model import unit_quaternion_pose
 
-TORCH_DTYPE_NAMES = {"fp32": "float32", "bf16": "bfloat16"}
 RECALL_THRESHOLDS = ((0.05, 5.0), (0.10, 10.0), (0.25, 2.0), (0.50, 5.0), (5.0, 10.0))
 
 
@@ -118,11 +116,12 @@ def check_protocol(protocol: str) -> str:
 
 @torch.inference_mode()
 def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False, protocol: str = "ours") -> dict:
-    """Run the model (eval mode) over a :class:`PoseDataset` under ``protocol`` (module docstring).
+    """Run ``model`` over a :class:`PoseDataset` under ``protocol`` (module docstring).
 
-    ``ours`` gives the model the image alone; ``authors`` also gives it the true scene's
-    centroids and the true pose's cluster ids, which the dataset must then carry (build it with
-    the model's centroids).
+    ``model``: a :class:`c2f.model.C2FMSTransformer` (put in eval mode; training's validation)
+    or a :class:`c2f.predictor.Predictor` (its runner, on its device). ``ours`` gives it the image
+    alone; ``authors`` also the true scene's centroids and the true pose's cluster ids, which the
+    dataset must then carry (build it with the model's centroids: :func:`oracle_targets`).
     """
     check_protocol(protocol)
     if protocol == "authors" and getattr(dataset, "position_clusters", None) is None:
@@ -130,9 +129,11 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
             "the authors' protocol needs each test pose's cluster: build the PoseDataset with "
             "targets=c2f.clustering.cluster_targets(rows, model centroids)"
         )
-    model.eval()
-    # a compiled model (c2f.runtime) names its device; a module's is its parameters'
-    device = getattr(model, "device", None) or next(model.parameters()).device
+    if isinstance(model, torch.nn.Module):
+        model.eval()
+        device = next(model.parameters()).device
+    else:
+        device = model.device  # a Predictor's inputs go where its runner computes
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
     if progress:
         loader = tqdm(loader, desc="evaluate", unit="batch", dynamic_ncols=True, mininterval=0.5)
@@ -149,7 +150,8 @@ def predict_dataset(model, dataset, batch_size: int = 32, progress: bool = False
             }
         synchronize(device)  # CUDA runs asynchronously: time the forward pass, not the queue before it
         start = time.perf_counter()
-        outputs = model(images, **oracle)
+        with torch.inference_mode():
+            outputs = model(images, **oracle)
         synchronize(device)
         seconds += time.perf_counter() - start
         poses.append(unit_quaternion_pose(outputs["pose"]).cpu())
@@ -203,13 +205,16 @@ def evaluate_model(
     progress: bool = True,
     split: str | None = None,
     protocol: str = "ours",
+    centroids_of=None,
 ) -> dict:
-    """Metrics of ``model`` on the rows of a labels file (or table), under ``protocol``."""
+    """Metrics of ``model`` (as :func:`predict_dataset`) on the rows of a labels file (or table),
+    under ``protocol``; ``centroids_of``: the model whose centroids give the oracle (default
+    ``model``; a Predictor's is ``predictor.model``)."""
     check_protocol(protocol)
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     if split is not None:
         table = table.select(split=split)
-    targets = oracle_targets(table, model, scene_names) if protocol == "authors" else None
+    targets = oracle_targets(table, centroids_of or model, scene_names) if protocol == "authors" else None
     dataset = PoseDataset(
         table, data_root, train=False, scene_names=scene_names, targets=targets, resize=resize, crop=crop
     )
@@ -226,77 +231,64 @@ def evaluate_model(
     return report
 
 
-def evaluate_checkpoint(
-    checkpoint_path,
+def evaluate_predictor(
+    predictor,
     data_root,
     labels,
     out_path=None,
     batch_size: int = 32,
     split: str | None = None,
     progress: bool = True,
-    dtype=None,
     protocol: str = "ours",
-    runtime: str | None = None,
-    precision: str = "fp32",
-    calibration=None,
-    device="auto",
 ) -> dict:
-    """Evaluate a c2f checkpoint; write ``REPORT.json`` and ``REPORT.predictions.csv`` beside it.
+    """Evaluate a :class:`c2f.predictor.Predictor`; write ``REPORT.json`` and
+    ``REPORT.predictions.csv`` beside it when ``out_path`` is given.
 
-    ``checkpoint_path`` is read once (:meth:`c2f.predictor.Predictor.from_checkpoint`).
     ``labels``: a labels file or a :class:`~c2f.data.labels.Labels` table. When the run was
     trained on some ``scenes`` only (the ``cambridge`` preset's four), rows of other scenes are
-    left out, and the report counts them under ``left_out``.
-    ``dtype``: None evaluates the model as loaded; torch.float32 or torch.bfloat16 evaluate
-    ``c2f.inference.prepare_for_inference(model, dtype)`` (the report records which).
-    ``protocol``: "ours" (the image alone) or "authors" (true scene's centroids and true
-    cluster, as the paper's c2f numbers were measured); the report records it.
-    ``runtime``/``precision``/``calibration``: evaluate the model compiled by
-    :func:`c2f.runtime.compile_model` (see :func:`load_predictor`); the report records them.
-    ``device``: where the PyTorch model runs (module docstring); the report records it.
+    left out, and the report counts them under ``left_out``. ``protocol``: "ours" (the image
+    alone) or "authors" (true scene's centroids and true cluster, as the paper's c2f numbers
+    were measured). The report records the protocol, the runtime, the precision and the device.
     """
     check_protocol(protocol)
-    if runtime not in (None, "torch") and protocol == "authors":
+    if protocol == "authors" and predictor.runtime not in ("eager", "torch"):
         raise C2FError(
             "the authors' protocol gives the model the true scene and clusters: "
-            f"use the PyTorch model, not --runtime {runtime}"
+            f"use the PyTorch model (--runtime eager or torch), not --runtime {predictor.runtime}"
         )
-    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration, device)
-    scene_names = predictor.scene_names
     table = labels if isinstance(labels, Labels) else read_labels(labels)
     if split is not None:
         table = table.select(split=split)
     table, left_out = _rows_of_trained_scenes(table, predictor.scenes)
     report = evaluate_model(
-        predictor.model,
+        predictor,
         data_root,
         table,
-        scene_names,
+        predictor.scene_names,
         resize=predictor.transform.resize,
         crop=predictor.transform.crop,
         batch_size=batch_size,
         progress=progress,
         protocol=protocol,
+        centroids_of=predictor.model,
     )
     predictions, table = report.pop("predictions"), report.pop("labels")
     report.pop("position_error_m")
     report.pop("orientation_error_deg")
     report.update(
         {
-            "checkpoint": str(checkpoint_path),
+            "checkpoint": predictor.source,
             "labels": table.source,
-            "scene_names": scene_names,
+            "scene_names": predictor.scene_names,
             "left_out": left_out,
             "dropped_outliers": [outlier.img_path for outlier in table.dropped_outliers],
-            # the PyTorch model's dtype when it was prepared (c2f.inference), else None
-            "inference_dtype": TORCH_DTYPE_NAMES[precision] if runtime == "torch" else _dtype_name(dtype),
-            "runtime": runtime or "torch",
-            "precision": precision if runtime else ("bf16" if dtype == torch.bfloat16 else "fp32"),
+            "runtime": predictor.runtime,
+            "precision": predictor.precision,
         }
     )
     if out_path is not None:
         out_path = write_json(out_path, report)
-        write_predictions(predictions, table, scene_names, out_path.with_suffix(".predictions.csv"))
+        write_predictions(predictions, table, predictor.scene_names, out_path.with_suffix(".predictions.csv"))
     return report
 
 
@@ -314,10 +306,6 @@ def _rows_of_trained_scenes(table: Labels, scenes) -> tuple[Labels, dict]:
             f"({', '.join(left_out)}; the model's scenes: {', '.join(sorted(trained))})"
         )
     return table, left_out
-
-
-def _dtype_name(dtype) -> str | None:
-    return None if dtype is None else str(dtype).replace("torch.", "")
 
 
 def write_predictions(predictions: dict, table, scene_names, path) -> Path:
@@ -376,98 +364,3 @@ def format_report(report: dict) -> str:
         counts = ", ".join(f"{name} {count}" for name, count in report["left_out"].items())
         lines.append(f"left out (scenes the model was not trained on): {counts} row(s)")
     return "\n".join(lines)
-
-
-def load_predictor(
-    checkpoint_path, dtype=None, runtime=None, precision="fp32", calibration=None, device="auto"
-) -> Predictor:
-    """:meth:`Predictor.from_checkpoint` on ``device``, or with ``runtime`` its model compiled for
-    that runtime and ``precision`` (:func:`c2f.runtime.compile_model`, at the checkpoint's test crop).
-
-    ``calibration`` (int8): a tensor of preprocessed training images, or a (data root, labels
-    file or table) pair whose ``train`` rows give
-    :data:`c2f.runtime.CALIBRATION_IMAGES` images under the checkpoint's test transform.
-    ``device``: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (module docstring: a runtime runs on the CPU).
-    """
-    if runtime is not None and dtype is not None:
-        raise C2FError("choose --runtime/--precision or --fast/--bf16, not both")
-    device = inference_device(device, runtime)
-    predictor = Predictor.from_checkpoint(checkpoint_path, dtype, device)
-    if runtime is None:
-        if precision != "fp32":
-            raise C2FError(f"--precision {precision} needs a --runtime (e.g. --runtime openvino)")
-        return predictor
-    if isinstance(calibration, tuple):
-        calibration = calibration_set(predictor, *calibration)
-    compiled = compile_model(
-        predictor.model, runtime, precision, image_size=predictor.transform.crop, calibration=calibration
-    )
-    return Predictor(compiled, predictor.scene_names, predictor.transform, predictor.scenes, predictor.checkpoint)
-
-
-def inference_options(
-    runtime=None, precision="fp32", calibration=None, fast=False, bf16=False, data_root=None, device="auto"
-) -> dict:
-    """:func:`load_predictor`'s model keywords from the options of ``evaluate`` / ``predict``:
-    ``fast`` and ``bf16`` are shorthands for ``runtime="torch"`` (``bf16``: in bf16); ``calibration``
-    is a labels file whose image paths are relative to ``data_root`` (default: the file's folder)."""
-    if fast or bf16:
-        if runtime not in (None, "torch") or (bf16 and precision not in ("fp32", "bf16")):
-            raise C2FError("--fast and --bf16 are shorthands for --runtime torch; give one or the other")
-        runtime, precision = "torch", "bf16" if bf16 else precision
-    if calibration is not None:
-        calibration = (data_root or Path(calibration).parent, calibration)
-    elif runtime is not None and precision == "int8":
-        raise C2FError("--precision int8 needs --calibration TRAIN.csv (training images to calibrate on)")
-    return {"runtime": runtime, "precision": precision, "calibration": calibration, "device": device}
-
-
-def inference_device(device="auto", runtime=None) -> torch.device:
-    """The device a model runs on: :func:`c2f.predictor.resolve_device`'s, except that a compiled
-    ``runtime`` runs on the CPU only (:class:`c2f.runtime.CompiledModel` moves its inputs there),
-    so with one ``auto`` is the CPU and another device an error."""
-    if runtime is None:
-        return resolve_device(device)
-    if device is None or device == "auto":
-        return torch.device("cpu")
-    device = resolve_device(device)
-    if device.type != "cpu":
-        raise C2FError(
-            f"--runtime {runtime} runs on the CPU only (c2f.runtime compiles for the CPU): use --device cpu, "
-            f"or leave out --runtime (and --fast / --bf16) to run the PyTorch model on {device}"
-        )
-    return device
-
-
-def calibration_set(predictor: Predictor, data_root, labels) -> torch.Tensor:
-    """int8 calibration images: :data:`c2f.runtime.CALIBRATION_IMAGES` of the ``train`` rows of
-    ``labels`` (a file or table), spread evenly, under the predictor's test transform."""
-    table = labels if isinstance(labels, Labels) else read_labels(labels)
-    if "train" not in table.split:
-        raise C2FError(f"{table.source}: no 'train' rows to calibrate int8 on (calibration uses training images)")
-    dataset = PoseDataset(
-        table.select(split="train"),
-        data_root,
-        train=False,
-        scene_names=predictor.scene_names,
-        resize=predictor.transform.resize,
-        crop=predictor.transform.crop,
-    )
-    return calibration_images(dataset)
-
-
-def predict_images(
-    checkpoint_path,
-    image_paths,
-    batch_size: int = 16,
-    dtype=None,
-    runtime=None,
-    precision="fp32",
-    calibration=None,
-    device="auto",
-) -> list[dict]:
-    """Pose and scene of image files, from the image alone: one dict per image (``image``,
-    ``scene``, ``t``, ``q``; see :meth:`c2f.predictor.Predictor.predict_files`; the model
-    options and ``device`` as in :func:`load_predictor`)."""
-    predictor = load_predictor(checkpoint_path, dtype, runtime, precision, calibration, device)
-    return predictor.predict_files(image_paths, batch_size)

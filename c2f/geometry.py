@@ -220,11 +220,6 @@ def align_hemisphere(quaternions) -> np.ndarray:
     return np.where((q @ principal)[:, None] < 0, -q, q)
 
 
-def random_quaternions(count: int, rng: np.random.Generator) -> np.ndarray:
-    """Rotations drawn uniformly (Haar measure): normalised 4-D Gaussian samples, w >= 0."""
-    return canonical_quaternion(rng.standard_normal((count, 4)))
-
-
 def axis_angle_to_quaternion(axis, angle_rad) -> np.ndarray:
     """Quaternion of a rotation by ``angle_rad`` about ``axis`` (normalised here)."""
     axis = np.asarray(axis, dtype=np.float64)

@@ -30,7 +30,8 @@ from c2f.transformer import LearnedPositionalEncoding, Transformer
 
 POSITION_ENDPOINT = "reduction_4"
 ORIENTATION_ENDPOINT = "reduction_3"
-ATTENTION_MODES = {False: None, True: "mean", "per_head": "per_head"}
+# return_attention=True asks for the head-averaged maps; the modes are the transformer's ATTENTION_MODES
+RETURN_ATTENTION = {False: None, True: "mean", "per_head": "per_head"}
 
 
 class RegressionHead(nn.Module):
@@ -51,7 +52,7 @@ class RegressionHead(nn.Module):
 class C2FMSTransformer(nn.Module):
     """The c2f-MS-Transformer (MS-Transformer when Kx = Kq = 0).
 
-    ``forward`` runs three public stages, which :class:`c2f.inference.PreparedModel` composes too:
+    ``forward`` runs three public stages, which :class:`c2f.deploy.inference.PreparedModel` composes too:
 
     1. ``self.backbone(images)``: ``reduction_4`` (stride 16, 112 channels) for position,
        ``reduction_3`` (stride 8, 40 channels; finer detail) for orientation;
@@ -179,9 +180,9 @@ class C2FMSTransformer(nn.Module):
     def embed(self, endpoints, return_attention=False):
         """Backbone endpoints -> ``{"position": (B, S, d), "orientation": (B, S, d)}`` per-scene
         embeddings, plus ``"attention"`` (the outputs' ``attention`` entry) when asked for."""
-        if return_attention not in ATTENTION_MODES:
+        if return_attention not in RETURN_ATTENTION:
             raise ValueError(f"return_attention must be False, True or 'per_head', got {return_attention!r}")
-        attention = ATTENTION_MODES[return_attention]
+        attention = RETURN_ATTENTION[return_attention]
         position, position_weights = self._encode_branch(
             endpoints[POSITION_ENDPOINT],
             self.position_input_proj,
@@ -310,6 +311,20 @@ def _as_index(value, batch, name, device):
 
 
 # ---------------------------------------------------------------------- checkpoints
+
+
+def model_size(model) -> tuple[int, float]:
+    """(parameters, megabytes of parameters and buffers as stored, in 10^6 bytes)."""
+    parameters = sum(p.numel() for p in model.parameters())
+    stored = sum(t.numel() * t.element_size() for t in list(model.parameters()) + list(model.buffers()))
+    return parameters, stored / 1e6
+
+
+def unit_quaternion_pose(pose: torch.Tensor) -> torch.Tensor:
+    """(B, 7) model poses as fp32 with the quaternion normalised (the model's is not unit length)."""
+    pose = pose.float().clone()
+    pose[:, 3:] = torch.nn.functional.normalize(pose[:, 3:], dim=1)
+    return pose
 
 
 def model_from_checkpoint(checkpoint: dict, source="checkpoint"):

@@ -26,7 +26,7 @@ import re
 
 import torch
 
-from c2f.checkpoint import load_file, make_checkpoint, save_atomic
+from c2f.checkpoint import load_file, make_checkpoint, save_atomic, state_dict_in
 from c2f.clustering import fit_centroids
 from c2f.data.labels import Labels, read_labels
 from c2f.errors import C2FError, at
@@ -111,21 +111,9 @@ def map_official_key(key):
 def _read_state_dict(path_or_state_dict, source=None):
     """A path (torch.load, weights_only) or a dict -> (state dict, name for messages)."""
     if isinstance(path_or_state_dict, dict):
-        loaded, source = path_or_state_dict, str(source or "official state dict")
-    else:
-        source = str(path_or_state_dict)
-        loaded = load_file(path_or_state_dict, "checkpoint")
-    if isinstance(loaded, dict):
-        for wrapper in ("model", "state_dict"):
-            if isinstance(loaded.get(wrapper), dict):
-                loaded = loaded[wrapper]
-                break
-    if not isinstance(loaded, dict) or not loaded:
-        raise C2FError(f"{source}: expected a state dict (or a dict holding one under 'model' or 'state_dict')")
-    for key, value in loaded.items():
-        if not torch.is_tensor(value):
-            raise at(source, f"expected a tensor, got {type(value).__name__} (not a state dict?)", field=key)
-    return loaded, source
+        return state_dict_in(path_or_state_dict, source or "official state dict"), str(source or "official state dict")
+    source = str(path_or_state_dict)
+    return state_dict_in(load_file(path_or_state_dict, "checkpoint"), source), source
 
 
 def _shape(state_dict, key, source, dims):

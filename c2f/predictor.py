@@ -1,15 +1,23 @@
-"""A trained model ready to run: one checkpoint read once, with everything inference needs.
+"""A trained model ready to run: one checkpoint read once, and the one way to choose how it runs.
 
 :meth:`Predictor.from_checkpoint` reads one of our checkpoints (any version, through
-:func:`c2f.checkpoint.read_checkpoint`), builds the model, optionally prepares it
-(:func:`c2f.inference.prepare_for_inference`) and keeps the scene names, the test transform
-(the training run's resize and crop, else the paper's 256 / 224) and the training ``scenes``
-setting beside it. ``evaluate``, ``predict`` and ``export`` all start from one.
+:func:`c2f.checkpoint.read_checkpoint`), builds the model and chooses its runner:
 
-Devices: :func:`resolve_device` turns ``auto`` / ``cpu`` / ``cuda`` / ``cuda:N`` into a
-``torch.device`` (``auto``: CUDA when ``torch.cuda.is_available()``, else the CPU), and a device
-this machine does not have into a one-line error. :func:`synchronize` waits for a CUDA device's
-queued work, so that a clock read after it measures the computation, not its launch.
+========== ================================================================= ===================
+runtime    what runs                                                         precisions
+========== ================================================================= ===================
+eager      the model as trained (the default; any device)                    fp32
+torch      :func:`c2f.deploy.inference.prepare_for_inference`: BatchNorm     fp32, bf16
+           folded, channels-last, bf16 Transformers (any device)
+onnxruntime our ONNX export (:mod:`c2f.deploy.runtime`; the CPU)             fp32
+openvino   our ONNX export (the CPU)                                         fp32, bf16, int8
+========== ================================================================= ===================
+
+The Predictor is the one object between a user and the model. It keeps the model itself
+(``model``: its settings, centroids and clustering, never imitated by a runner), the runner
+(``runner``: None for eager), the scene names, the test transform (the training run's resize
+and crop, else the paper's 256 / 224), the training ``scenes`` setting and the device its inputs
+go to. ``evaluate``, ``predict`` and ``export`` all start from one.
 """
 
 from __future__ import annotations
@@ -19,89 +27,60 @@ from pathlib import Path
 import torch
 
 from c2f.checkpoint import read_checkpoint, upgrade
-from c2f.data.dataset import PoseTransform, read_rgb
+from c2f.data.dataset import PoseDataset, PoseTransform, read_rgb
+from c2f.data.labels import Labels, read_labels
+from c2f.deploy import PRECISIONS, RUNTIMES
+from c2f.deploy.runtime import calibration_images, compile_model
+from c2f.engine.devices import resolve_device
 from c2f.errors import C2FError
-from c2f.inference import prepare_for_inference
-from c2f.model import model_from_checkpoint
+from c2f.model import model_from_checkpoint, unit_quaternion_pose
 
 DEFAULT_RESIZE, DEFAULT_CROP = 256, 224
-DEVICES = "auto, cpu, cuda or cuda:N"
-
-
-def resolve_device(device="auto") -> torch.device:
-    """``device`` (a name or a ``torch.device``; ``auto`` or None: CUDA when available, else the
-    CPU) as a ``torch.device``; a bad name or a device this machine lacks is a C2FError.
-
-    ``cuda`` gets the current CUDA device's index, so that reports name the GPU that ran."""
-    if device is None or device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
-        device = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise C2FError(f"unknown device '{device}': choose {DEVICES}") from None
-    if device.type == "cpu":
-        return torch.device("cpu")
-    if device.type != "cuda":
-        raise C2FError(f"device '{device}' is not supported: choose {DEVICES}")
-    if not torch.cuda.is_available():
-        raise C2FError(f"device '{device}': CUDA is not available on this machine; use --device cpu (or auto)")
-    index = torch.cuda.current_device() if device.index is None else device.index
-    if index >= torch.cuda.device_count():
-        raise C2FError(f"device '{device}': this machine has {torch.cuda.device_count()} CUDA device(s)")
-    return torch.device("cuda", index)
-
-
-def synchronize(device) -> None:
-    """Wait until ``device`` has finished its queued work (CUDA runs asynchronously; the CPU
-    needs no wait): call it before reading a clock that times GPU work."""
-    device = torch.device(device)
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def unit_quaternion_pose(pose: torch.Tensor) -> torch.Tensor:
-    """(B, 7) model poses as fp32 with the quaternion normalised (the model's is not unit length)."""
-    pose = pose.float().clone()
-    pose[:, 3:] = torch.nn.functional.normalize(pose[:, 3:], dim=1)
-    return pose
-
-
-def _refuse_missing_centroids(model, source) -> None:
-    """A c2f model whose centroids are all zero (an authors' file converted without labels by an
-    older c2f) would return residuals as poses: refuse it with the way out."""
-    for name in ("position_centroids", "orientation_centroids"):
-        centroids = getattr(model, name)
-        if centroids.numel() and not bool(centroids.any()):
-            raise C2FError(
-                f"{source}: {name} are all zero (an authors' checkpoint converted without its labels?): "
-                "convert the authors' file again with convert-official --labels TRAIN.csv"
-            )
+PREDICTOR_RUNTIMES = ("eager", *RUNTIMES)
 
 
 class Predictor:
-    """A model in eval mode (a :class:`c2f.inference.PreparedModel` when a dtype was asked for, a
-    :class:`c2f.runtime.CompiledModel` from :func:`c2f.evaluate.load_predictor`) and
-    what goes with it: ``scene_names`` (index i is ``scene_names[i]``), ``transform`` (the test
-    :class:`~c2f.data.dataset.PoseTransform`), ``scenes`` (the scenes the run was trained on;
-    empty: every scene) and ``checkpoint`` (the checkpoint dict, current format)."""
+    """A trained model and how it runs (module docstring). Build it with :meth:`from_checkpoint`.
 
-    def __init__(self, model, scene_names, transform: PoseTransform, scenes=(), checkpoint: dict | None = None):
-        self.model = model
+    ``predictor(images, **ground_truth)`` returns the model's outputs dict (the ground-truth
+    arguments of :meth:`c2f.model.C2FMSTransformer.forward` only for eager and torch);
+    :meth:`predict` normalises the pose's quaternion; :meth:`predict_files` reads image files."""
+
+    def __init__(
+        self,
+        model,
+        scene_names,
+        transform: PoseTransform,
+        scenes=(),
+        checkpoint: dict | None = None,
+        runner=None,
+        runtime: str = "eager",
+        precision: str = "fp32",
+    ):
+        self.model = model.eval()
         self.scene_names = list(scene_names)
         self.transform = transform
         self.scenes = list(scenes)
         self.checkpoint = checkpoint
+        self.runner = runner
+        self.runtime, self.precision = runtime, precision
+        self.source = "checkpoint"  # the file it was read from, for reports
 
     @classmethod
-    def from_checkpoint(cls, checkpoint, dtype=None, device=None) -> Predictor:
+    def from_checkpoint(
+        cls, checkpoint, runtime: str = "eager", precision: str = "fp32", calibration=None, device=None
+    ) -> Predictor:
         """``checkpoint``: a checkpoint file (read once) or an already-read checkpoint dict.
 
-        ``dtype``: None runs the model as loaded; torch.float32 or torch.bfloat16 run
-        ``prepare_for_inference(model, dtype)``. ``device``: where the model goes: None (the
-        default) keeps it on the CPU, where export and the compiled runtimes (:mod:`c2f.runtime`)
-        need it; ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` as :func:`resolve_device`.
+        ``runtime`` / ``precision``: the module docstring's table. ``calibration`` (int8 only): a
+        tensor of preprocessed training images, or a (data root, labels file or table) pair whose
+        ``train`` rows give them (:meth:`calibration_images`). ``device``: where the model runs:
+        None keeps it on the CPU, where export and the compiled runtimes need it; ``auto``,
+        ``cpu``, ``cuda`` or ``cuda:N`` as :func:`c2f.engine.devices.resolve_device`
+        (onnxruntime and openvino run on the CPU only).
         """
-        device = torch.device("cpu") if device is None else resolve_device(device)  # a bad one before any reading
+        _check_choice(runtime, precision, calibration)
+        device = runtime_device(runtime, device)  # a bad one before any reading
         if isinstance(checkpoint, dict):
             source = "checkpoint"
             checkpoint = upgrade(checkpoint, source)
@@ -110,25 +89,36 @@ class Predictor:
             checkpoint = read_checkpoint(checkpoint)
         model = model_from_checkpoint(checkpoint, source).to(device)
         _refuse_missing_centroids(model, source)
-        if dtype is not None:
-            model = prepare_for_inference(model, dtype)
         # Converted and model-only files have no training settings: the paper's sizes.
         train_config = checkpoint.get("train_config") or {}
         transform = PoseTransform(
             False, train_config.get("resize", DEFAULT_RESIZE), train_config.get("crop", DEFAULT_CROP)
         )
-        return cls(model, checkpoint["scene_names"], transform, train_config.get("scenes") or (), checkpoint)
+        predictor = cls(model, checkpoint["scene_names"], transform, train_config.get("scenes") or (), checkpoint)
+        if runtime != "eager":
+            if isinstance(calibration, tuple):
+                calibration = predictor.calibration_images(*calibration)
+            predictor.runner = compile_model(
+                model, runtime, precision, image_size=transform.crop, calibration=calibration
+            )
+        predictor.runtime, predictor.precision, predictor.source = runtime, precision, source
+        return predictor
 
     @property
     def device(self) -> torch.device:
-        # a compiled model (c2f.runtime) names its device; a module's is its parameters'
-        return getattr(self.model, "device", None) or next(self.model.parameters()).device
+        """Where the inputs go: the runner's device, else the model's."""
+        return next(self.model.parameters()).device if self.runner is None else self.runner.device
 
-    @torch.inference_mode()
+    def __call__(self, images: torch.Tensor, **ground_truth) -> dict:
+        images = images.to(self.device)
+        given = {name: value.to(self.device) for name, value in ground_truth.items() if value is not None}
+        with torch.inference_mode():
+            return (self.runner or self.model)(images, **given)
+
     def predict(self, images: torch.Tensor) -> dict:
         """A batch of preprocessed images (B, 3, crop, crop) -> the model's outputs dict, with
         ``pose`` fp32 and its quaternion normalised."""
-        outputs = self.model(images.to(self.device))
+        outputs = self(images)
         outputs["pose"] = unit_quaternion_pose(outputs["pose"])
         return outputs
 
@@ -143,9 +133,64 @@ class Predictor:
                 results.append({"image": str(path), "scene": self.scene_names[scene], "t": pose[:3], "q": pose[3:]})
         return results
 
+    def calibration_images(self, data_root, labels) -> torch.Tensor:
+        """int8 calibration images: :data:`c2f.deploy.runtime.CALIBRATION_IMAGES` of the ``train``
+        rows of ``labels`` (a file or table), spread evenly, under this model's test transform."""
+        table = labels if isinstance(labels, Labels) else read_labels(labels)
+        if "train" not in table.split:
+            raise C2FError(f"{table.source}: no 'train' rows to calibrate int8 on (calibration uses training images)")
+        dataset = PoseDataset(
+            table.select(split="train"),
+            data_root,
+            train=False,
+            scene_names=self.scene_names,
+            resize=self.transform.resize,
+            crop=self.transform.crop,
+        )
+        return calibration_images(dataset)
+
     @staticmethod
     def _read(path: Path):
         image = read_rgb(path)
         if image is None:
             raise C2FError(f"{path}: missing or not a readable image")
         return image
+
+
+def _check_choice(runtime: str, precision: str, calibration) -> None:
+    if runtime not in PREDICTOR_RUNTIMES:
+        raise C2FError(f"unknown runtime '{runtime}': choose one of {', '.join(PREDICTOR_RUNTIMES)}")
+    if precision not in PRECISIONS:
+        raise C2FError(f"unknown precision '{precision}': choose one of {', '.join(PRECISIONS)}")
+    if runtime == "eager" and precision != "fp32":
+        raise C2FError(f"the eager runtime is the model as trained, in fp32: for {precision} choose a runtime (torch)")
+    if precision == "int8" and calibration is None:
+        raise C2FError("int8 needs calibration images: --calibration TRAIN.csv (training images to calibrate on)")
+
+
+def runtime_device(runtime: str, device) -> torch.device:
+    """Where the model goes: :func:`resolve_device`'s choice (None: the CPU), except that
+    onnxruntime and openvino compile for the CPU only, so with them ``auto`` is the CPU."""
+    if runtime in ("eager", "torch"):
+        return torch.device("cpu") if device is None else resolve_device(device)
+    if device is None or device == "auto":
+        return torch.device("cpu")
+    device = resolve_device(device)
+    if device.type != "cpu":
+        raise C2FError(
+            f"--runtime {runtime} runs on the CPU only (c2f.deploy.runtime compiles for the CPU): use --device cpu, "
+            f"or --runtime eager / torch to run the PyTorch model on {device}"
+        )
+    return device
+
+
+def _refuse_missing_centroids(model, source) -> None:
+    """A c2f model whose centroids are all zero (an authors' file converted without labels by an
+    older c2f) would return residuals as poses: refuse it with the way out."""
+    for name in ("position_centroids", "orientation_centroids"):
+        centroids = getattr(model, name)
+        if centroids.numel() and not bool(centroids.any()):
+            raise C2FError(
+                f"{source}: {name} are all zero (an authors' checkpoint converted without its labels?): "
+                "convert the authors' file again with convert-official --labels TRAIN.csv"
+            )

@@ -15,9 +15,9 @@ each followed by an optional :func:`validate`. What makes a run trustworthy:
   preset means the same optimiser steps on 1 or 8 GPUs. Rank 0 reads and writes the run folder
   (the checkpoint reaches the others by broadcast, so ``--out`` need not be shared between
   machines); logged losses are averaged over processes; validation is sharded; an error on one
-  process stops every process (:func:`c2f.processes.raise_if_any_failed`) instead of leaving
+  process stops every process (:func:`c2f.engine.processes.raise_if_any_failed`) instead of leaving
   them waiting.
-* **Fed GPUs.** Loader workers (:func:`c2f.run.default_workers`), pinned memory, one loader for the
+* **Fed GPUs.** Loader workers (:func:`c2f.engine.run.default_workers`), pinned memory, one loader for the
   run, no host synchronisation per step for the finiteness check; ``precision`` bf16 trains
   under autocast (TF32 beside it on CUDA).
 
@@ -30,33 +30,30 @@ theirs, the learnable s_x / s_q train with the model, frozen parts run in eval m
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from filelock import FileLock
 from tqdm import tqdm  # the text bar: a notebook keeps its final state (a widget bar is saved at 0 %)
 
-from c2f.checkpoint import make_checkpoint, read_checkpoint, save_atomic
-from c2f.code_version import code_key
+from c2f.checkpoint import make_checkpoint, save_atomic
 from c2f.config import TrainConfig, apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
-from c2f.data.synthetic import ensure_rendered
-from c2f.errors import C2FError
-from c2f.evaluate import pose_metrics, predict_dataset
-from c2f.optim import frozen_modules_to_eval
-from c2f.processes import (
+from c2f.engine.optim import frozen_modules_to_eval
+from c2f.engine.processes import (
     all_gather_objects,
     all_reduce_mean,
     finish_distributed,
     raise_if_any_failed,
+    restored_global_flags,
     rng_state,
 )
-from c2f.run import Run, start_run
+from c2f.engine.run import Run, start_run
+from c2f.errors import C2FError
+from c2f.evaluate import pose_metrics, predict_dataset
 
 # the terms of the loss, in the order they are all-reduced and logged
 LOGGED_TERMS = (
@@ -71,7 +68,7 @@ LOGGED_TERMS = (
     "s_q",
 )
 
-__all__ = ["TrainConfig", "apply_overrides", "ensure_trained", "load_preset", "read_metrics", "train"]
+__all__ = ["TrainConfig", "apply_overrides", "load_preset", "read_metrics", "train"]
 
 
 def train(
@@ -89,30 +86,35 @@ def train(
     ``on_step(step, terms)`` is called after every optimizer step (after the checkpoint of that
     step, if any), e.g. for live plots in a notebook. Under torchrun every process calls this.
     """
-    try:
-        run = start_run(config, data_root, labels_path, out_dir, resume, log)
-        progress = None
-        if run.is_main and run.config.progress:
-            # at most two redraws a second: in a notebook every redraw is a widget message, and a
-            # flood of them can overflow the kernel's output queue (nbval then loses the cell's end)
-            progress = tqdm(
-                total=run.total_steps, initial=run.step, desc="train", unit="step", dynamic_ncols=True, mininterval=0.5
-            )
-        while run.step < run.total_steps and run.epoch < run.config.epochs:
-            train_one_epoch(run, progress, on_step)
-            if run.step % run.steps_per_epoch:
-                break  # max_steps ended the run inside an epoch
-            run.epoch += 1
-            if val_labels_path and run.config.validate_every and run.epoch % run.config.validate_every == 0:
-                validate(run, data_root, val_labels_path)
-        if progress is not None:
-            progress.close()
-    except BaseException:
-        if torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()  # no barrier: the other processes may be gone
-        raise
-    finish_distributed()
+    with restored_global_flags():  # deterministic and TF32 switches are the run's, not the caller's
+        try:
+            run = start_run(config, data_root, labels_path, out_dir, resume, log)
+            _train_epochs(run, data_root, val_labels_path, on_step)
+        except BaseException:
+            if torch.distributed.is_initialized():
+                torch.distributed.destroy_process_group()  # no barrier: the other processes may be gone
+            raise
+        finish_distributed()
     return Path(out_dir) / "last.pt"
+
+
+def _train_epochs(run: Run, data_root, val_labels_path, on_step) -> None:
+    progress = None
+    if run.is_main and run.config.progress:
+        # at most two redraws a second: in a notebook every redraw is a widget message, and a
+        # flood of them can overflow the kernel's output queue (nbval then loses the cell's end)
+        progress = tqdm(
+            total=run.total_steps, initial=run.step, desc="train", unit="step", dynamic_ncols=True, mininterval=0.5
+        )
+    while run.step < run.total_steps and run.epoch < run.config.epochs:
+        train_one_epoch(run, progress, on_step)
+        if run.step % run.steps_per_epoch:
+            break  # max_steps ended the run inside an epoch
+        run.epoch += 1
+        if val_labels_path and run.config.validate_every and run.epoch % run.config.validate_every == 0:
+            validate(run, data_root, val_labels_path)
+    if progress is not None:
+        progress.close()
 
 
 def train_one_epoch(run: Run, progress=None, on_step=None) -> None:
@@ -278,56 +280,3 @@ def read_metrics(run_dir) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------------------------- the cache
-
-
-def cached_run(preset: str, seed: int = 0, overrides: list[str] | tuple = (), cache_root=None, data_seed=None):
-    """(config, rendered data folder, run folder, finished) of the cached run that
-    :func:`ensure_trained` would train or reuse; ``finished``: its ``last.pt`` has every step."""
-    config = apply_overrides(load_preset(preset), [f"seed={seed}", *overrides])
-    if not config.synthetic:
-        raise C2FError(f"preset '{preset}' names no synthetic data set; train it with `python -m c2f train`")
-    data_seed = seed if data_seed is None else int(data_seed)
-    data = ensure_rendered(config.synthetic, seed=data_seed, cache_root=cache_root)
-    # the settings and the code that trains: a change to either trains again
-    key = hashlib.sha256(f"{config.settings_key()}:{code_key(__name__)}".encode()).hexdigest()[:10]
-    data_part = "" if data_seed == seed else f"-data{data_seed}"
-    run = data.parent / "runs" / f"{preset}{data_part}-seed{seed}-{key}"
-    finished = False
-    if (run / "last.pt").is_file():
-        state = read_checkpoint(run / "last.pt")["resume"]
-        finished = state["epoch"] >= config.epochs or bool(config.max_steps and state["step"] >= config.max_steps)
-    return config, data, run, finished
-
-
-def ensure_trained(
-    preset: str = "tiny",
-    seed: int = 0,
-    overrides: list[str] | tuple = (),
-    cache_root=None,
-    log=print,
-    data_seed: int | None = None,
-) -> Path:
-    """A finished run of ``preset`` on its synthetic data, trained once and then reused.
-
-    Notebooks call this so each one stands on its own: the first to need a model trains it (a
-    few minutes for ``tiny``), the others load it. Runs are cached beside the rendered data,
-    keyed by preset, seed, a hash of the settings and a hash of the code that trains
-    (:func:`cached_run`, :func:`c2f.code_version.code_key`); an unfinished run is resumed. A file
-    lock makes processes that ask for the same run at once (``pytest -n``, two notebooks) train
-    it once: the others wait and load it. ``data_seed``: the seed of the rendered data (None:
-    ``seed``), so repeated runs with other training seeds can share one data set.
-    """
-    log = log or (lambda *_: None)
-    config, data, run, finished = cached_run(preset, seed, overrides, cache_root, data_seed)
-    if finished:
-        return run / "last.pt"
-    run.parent.mkdir(parents=True, exist_ok=True)
-    with FileLock(str(run) + ".lock"):
-        config, data, run, finished = cached_run(preset, seed, overrides, cache_root, data_seed)
-        if finished:  # another process trained it while this one waited
-            return run / "last.pt"
-        if (run / "last.pt").is_file():
-            log(f"resuming the unfinished cached run {run.name}")
-            return train(config, data, data / "train.csv", run, resume=True, log=log)
-        log(f"training {preset} (seed {seed}) into the cache: {run.name}")
-        return train(config, data, data / "train.csv", run, log=log)

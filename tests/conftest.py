@@ -1,15 +1,18 @@
 """Shared test fixtures and helpers: where the reference material lives, small data and models."""
 
 import contextlib
+import importlib
 import io
 import os
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
+from c2f.geometry import canonical_quaternion
 from c2f.model import C2FMSTransformer, ModelConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +43,22 @@ def absent_shared(what: str):
     if os.environ.get("C2F_REQUIRE_SHARED") == "1":
         pytest.fail(f"{message} (C2F_REQUIRE_SHARED=1: CI must have ../shared beside the repository)")
     pytest.skip(message)
+
+
+CHILD_PROCESS = "C2F_RUNTIME_TESTS_CHILD"  # set where tests/test_runtime.py runs: its own process
+
+
+def need_extra(module: str, extra: str):
+    """The package ``module`` of pyproject's ``extra``, for a test: imported, or the test skips
+    naming the extra; where ``C2F_REQUIRE_EXTRAS=1`` (``.ci/run``, which installs everything) it
+    fails instead, so that a CI run cannot pass on skipped tests."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        message = f"the '{extra}' extra is not installed ({module}; pip install -e '.[{extra}]')"
+        if os.environ.get("C2F_REQUIRE_EXTRAS") == "1":
+            pytest.fail(f"{message}, and C2F_REQUIRE_EXTRAS=1: CI installs every extra")
+        pytest.skip(message, allow_module_level=True)
 
 
 @pytest.fixture
@@ -163,7 +182,7 @@ def old_checkpoint_files(model, scene_names, train_settings: dict) -> tuple[dict
 def run_cli(*args) -> SimpleNamespace:
     """``python -m c2f ARGS`` in this process (no interpreter start-up): ``returncode``,
     ``stdout``, ``stderr`` as from ``subprocess.run``."""
-    from c2f.cli import main  # the CLI imports every command's module: only when a test asks
+    from c2f.cli.main import main  # the CLI imports every command's module: only when a test asks
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -172,3 +191,8 @@ def run_cli(*args) -> SimpleNamespace:
         except SystemExit as exit_:  # argparse's --help and usage errors
             code = exit_.code
     return SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
+
+
+def random_quaternions(count: int, rng: np.random.Generator) -> np.ndarray:
+    """Rotations drawn uniformly (Haar measure): normalised 4-D Gaussian samples, w >= 0."""
+    return canonical_quaternion(rng.standard_normal((count, 4)))

@@ -53,7 +53,7 @@ def main() -> None:
         run = start_run(config, args.data, labels, args.out.parent / (args.out.name + "-start"), False, None)
         torch.save(run.module.model.state_dict(), args.start)
     if args.no_averaging:
-        torch.nn.parallel.DistributedDataParallel = NoAveraging  # c2f.run wraps the module in it
+        torch.nn.parallel.DistributedDataParallel = NoAveraging  # c2f.engine.run wraps the module in it
 
     def on_step(step, terms):
         if args.snapshot and step == int(args.snapshot[0]) and int(os.environ.get("RANK", 0)) == 0:

@@ -6,26 +6,27 @@ that bf16 autocast moves the pose by a small amount only.
 
 import json
 import math
+from types import SimpleNamespace
 
 import pytest
 import torch
 from conftest import SMALL_MODEL as SMALL_MODEL_CONFIG
 from conftest import model_with_batch_statistics
 
-from c2f.bench import (
+from c2f.engine import devices
+from c2f.engine.devices import bf16_supported
+from c2f.study.bench import (
     LATENCY_ROW_FIELDS,
     QUICK_LATENCY,
-    bf16_supported,
     format_latency,
     format_train,
     latency_study,
+    output_difference,
     pose_difference,
     run_latency,
     train_study,
     train_throughput,
 )
-from c2f.geometry import orientation_error_deg
-from c2f.inference import prepare_for_inference
 
 # The small model's settings as overrides of a preset's model (the preset keeps its scene count).
 SMALL_MODEL = {name: value for name, value in SMALL_MODEL_CONFIG.items() if name != "num_scenes"}
@@ -40,32 +41,48 @@ def one_thread():
     torch.set_num_threads(previous)
 
 
-def test_bf16_supported_is_a_bool_and_false_for_unknown_devices():
-    assert isinstance(bf16_supported("cpu"), bool)
+@pytest.mark.parametrize(
+    "capability, cpuinfo, expected",
+    [
+        ("AVX2", "flags : fpu avx2 fma", False),
+        ("AVX512", "flags : avx512f avx512bw", False),  # AVX512 alone has no bf16 dot products
+        ("AVX512", "flags : avx512f avx512_bf16", True),
+        ("AMX", "", True),  # AMX tiles compute bf16
+    ],
+)
+def test_bf16_is_native_only_with_avx512_bf16_or_amx(monkeypatch, capability, cpuinfo, expected):
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+    monkeypatch.setattr(devices, "Path", lambda _: SimpleNamespace(read_text=lambda: cpuinfo))
+    assert bf16_supported("cpu") is expected
     assert bf16_supported("meta") is False
 
 
-def test_pose_difference_is_zero_for_float32_and_matches_its_own_definition():
+def test_output_difference_reports_known_moves_and_flips():
+    # four images: image 1 moved by 3-4-0 = 5 cm and turned 10 degrees about z, image 3 flips its scene
+    pose = torch.tensor([[0.0, 0, 0, 2, 0, 0, 0]] * 4, dtype=torch.float64)  # quaternions not unit, as the model's
+    moved = pose.clone()
+    moved[1, :3] = torch.tensor([0.03, 0.04, 0.0], dtype=torch.float64)
+    half = math.radians(10) / 2
+    moved[1, 3:] = torch.tensor([math.cos(half), 0, 0, math.sin(half)], dtype=torch.float64) * 3
+    reference = {"pose": pose, "scene": torch.tensor([0, 1, 0, 1]), "position_cluster": torch.zeros(4)}
+    other = {"pose": moved, "scene": torch.tensor([0, 1, 0, 0]), "position_cluster": torch.zeros(4)}
+    difference = output_difference(reference, other)
+    assert difference["images"] == 4 and difference["selection_changes"] == 1
+    assert difference["max_position_m"] == pytest.approx(0.05, abs=1e-12)
+    assert difference["max_orientation_deg"] == pytest.approx(10.0, abs=1e-9)
+    assert difference["median_position_m"] == 0.0
+    # without the flipped image 3 the largest move is still image 1's; with image 1 flipped instead, 0
+    assert difference["max_position_m_unchanged"] == pytest.approx(0.05, abs=1e-12)
+    other["scene"] = torch.tensor([0, 0, 0, 1])
+    assert output_difference(reference, other)["max_position_m_unchanged"] == 0.0
+
+
+def test_the_prepared_fp32_model_moves_no_pose():
     model = model_with_batch_statistics("efficientnet-lite0")
     images = torch.randn(4, 3, 64, 64, generator=torch.Generator().manual_seed(1))
-    # Same dtype: the prepared model differs only by rounding (folded BatchNorm).
-    same = pose_difference(model, images, dtype=torch.float32)
+    same = pose_difference(model, images, dtype=torch.float32)  # folded BatchNorm: rounding only
     # (1e-4 m: the runtimes' fp32 bar; folded BatchNorm rounds to ~1e-5 on some thread counts)
     assert same["max_position_m"] < 1e-4 and same["max_orientation_deg"] < 1e-3 and same["selection_changes"] == 0
-    if not bf16_supported("cpu"):
-        pytest.skip("no native bf16 on this CPU")
-    difference = pose_difference(model, images)
-    with torch.inference_mode():
-        expected = model(images)
-        reduced = prepare_for_inference(model, torch.bfloat16)(images)
-    # The reported numbers are the geometry module's errors of the bf16 pose against fp32.
-    angles = orientation_error_deg(reduced["pose"][:, 3:].double().numpy(), expected["pose"][:, 3:].double().numpy())
-    assert difference["max_orientation_deg"] == pytest.approx(angles.max(), abs=1e-9)
-    flips = torch.zeros(4, dtype=torch.bool)
-    for name in ("scene", "position_cluster", "orientation_cluster"):
-        flips |= expected[name] != reduced[name]
-    assert difference["selection_changes"] == int(flips.sum())
-    assert difference["max_orientation_deg_unchanged"] <= difference["max_orientation_deg"]
 
 
 @pytest.mark.slow

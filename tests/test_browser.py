@@ -23,11 +23,11 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, need_extra
 
 pytestmark = pytest.mark.slow  # a JupyterLab and a browser: minutes
 
-sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
+sync_api = need_extra("playwright.sync_api", "dev")
 
 NOTEBOOKS = ["02_centroid_clustering.ipynb", "06_attention_visualization.ipynb"]
 SERVER_START_S = 180  # JupyterLab's first start on two busy cores is slow

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from c2f.data.cambridge import prepare_cambridge, prepare_cambridge_to_csv
-from c2f.data.labels import read_labels
+from c2f.data.cambridge import prepare_cambridge
+from c2f.data.labels import read_labels, write_labels
 from c2f.errors import C2FError
 
 HEADER = ["Visual Landmark Dataset V1", "ImageFile, Camera Position [X Y Z W P Q R]", ""]
@@ -153,9 +153,10 @@ def test_root_errors(tmp_path):
         prepare_cambridge(tmp_path)
 
 
-def test_prepare_to_csv_reads_back(tmp_path):
+def test_prepared_labels_written_read_back_the_same(tmp_path):
     make_scene(tmp_path / "raw", "ShopFacade", TRAIN, TEST)
-    path, labels = prepare_cambridge_to_csv(tmp_path / "raw", tmp_path / "cambridge.csv")
+    labels = prepare_cambridge(tmp_path / "raw")
+    path = write_labels(labels, tmp_path / "cambridge.csv")
     back = read_labels(path)
     assert back.img_path == labels.img_path and back.seq == labels.seq and back.split == labels.split
     np.testing.assert_array_equal(back.position, labels.position)

@@ -1,12 +1,12 @@
 """The claims table: paired differences, their intervals and verdicts on a study whose per-image
-errors are made up with known differences, and the paper's evidence as c2f.paper gives it."""
+errors are made up with known differences, and the paper's evidence as c2f.study.paper gives it."""
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from c2f import paper
-from c2f.claims import claims, claims_table, format_claims, scaling_claim, scene_groups
+from c2f.study import paper
+from c2f.study.claims import claims, claims_table, format_claims, scaling_claim, scene_groups
 
 SCENES = ["office", "plaza", "room"]
 EXTENT = {"office": 4.0, "plaza": 80.0, "room": 5.0}

@@ -15,9 +15,9 @@ import pytest
 import torch
 from conftest import REFERENCE, absent_shared, model_with_batch_statistics, run_cli, tiny_overrides
 
-import c2f.cli
+import c2f.cli.commands
 from c2f.checkpoint import make_checkpoint, read_checkpoint
-from c2f.cli import EXPORT_TOLERANCE_M
+from c2f.cli.main import EXPORT_TOLERANCE_M
 from c2f.clustering import fit_centroids
 from c2f.config import TrainConfig
 from c2f.data.labels import Labels, read_labels, write_labels
@@ -150,12 +150,12 @@ def test_export_writes_the_asked_size_and_opset_and_agrees_with_pytorch(checkpoi
 
 def test_export_fails_when_onnxruntime_disagrees_beyond_the_tolerance(checkpoint, tmp_path, monkeypatch):
     # a graph that computes something else: stand in for it by the difference check_onnx would report
-    monkeypatch.setattr(c2f.cli, "check_onnx", lambda model, path, images: 10 * EXPORT_TOLERANCE_M)
+    monkeypatch.setattr(c2f.cli.commands, "check_onnx", lambda model, path, images: 10 * EXPORT_TOLERANCE_M)
     result = run_cli("export", "--checkpoint", checkpoint, "--onnx", tmp_path / "m.onnx")
     one_line_error(result, "onnxruntime's pose differs from PyTorch's by 1.00e-02 (tolerance 0.001)")
     # NaN compares false with everything: it must fail too (the graph written above serves again)
-    monkeypatch.setattr(c2f.cli, "export_onnx", lambda predictor, path, **options: Path(path))
-    monkeypatch.setattr(c2f.cli, "check_onnx", lambda model, path, images: float("nan"))
+    monkeypatch.setattr(c2f.cli.main, "export_onnx", lambda predictor, path, **options: Path(path))
+    monkeypatch.setattr(c2f.cli.commands, "check_onnx", lambda model, path, images: float("nan"))
     one_line_error(
         run_cli("export", "--checkpoint", checkpoint, "--onnx", tmp_path / "m.onnx"), "differs from PyTorch's by nan"
     )

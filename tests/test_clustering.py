@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from conftest import random_quaternions
 
 from c2f import geometry as g
 from c2f.clustering import Centroids, assign_clusters, fit_centroids, orientation_targets, quantisation_error
@@ -29,7 +30,7 @@ def test_two_blobs_are_found_per_scene():
             positions.append(rng.normal(c, 0.1, size=(30, 3)))
             scenes += [scene] * 30
     positions = np.concatenate(positions)
-    labels = make_labels(positions, g.random_quaternions(len(positions), rng), scenes)
+    labels = make_labels(positions, random_quaternions(len(positions), rng), scenes)
     centroids = fit_centroids(labels, 2, 1)
     assert centroids.scene_names == ["a", "b"]
     assert centroids.position.shape == (2, 2, 3) and centroids.orientation.shape == (2, 1, 4)
@@ -65,21 +66,21 @@ def test_orientation_clusters_ignore_quaternion_sign():
 def test_only_training_rows_are_used():
     rng = np.random.default_rng(2)
     positions = np.concatenate([rng.normal(0, 0.1, (20, 3)), rng.normal(100, 0.1, (20, 3))])
-    labels = make_labels(positions, g.random_quaternions(40, rng), ["s"] * 40, ["train"] * 20 + ["test"] * 20)
+    labels = make_labels(positions, random_quaternions(40, rng), ["s"] * 40, ["train"] * 20 + ["test"] * 20)
     centroids = fit_centroids(labels, 1, 1)
     assert np.linalg.norm(centroids.position[0, 0]) < 0.2
 
 
 def test_k_larger_than_a_scene_is_a_clear_error():
     rng = np.random.default_rng(3)
-    labels = make_labels(rng.normal(size=(7, 3)), g.random_quaternions(7, rng), ["big"] * 4 + ["small"] * 3)
+    labels = make_labels(rng.normal(size=(7, 3)), random_quaternions(7, rng), ["big"] * 4 + ["small"] * 3)
     with pytest.raises(C2FError, match=r"scene 'small' has 3 training row\(s\), fewer than the 4 clusters"):
         fit_centroids(labels, 4, 1)
 
 
 def test_zero_clusters_gives_empty_centroids_and_saves(tmp_path):
     rng = np.random.default_rng(4)
-    labels = make_labels(rng.normal(size=(6, 3)), g.random_quaternions(6, rng), ["a"] * 3 + ["b"] * 3)
+    labels = make_labels(rng.normal(size=(6, 3)), random_quaternions(6, rng), ["a"] * 3 + ["b"] * 3)
     centroids = fit_centroids(labels, 0, 0)
     assert centroids.position.shape == (2, 0, 3) and centroids.orientation.shape == (2, 0, 4)
     for suffix in (".json", ".npz"):
@@ -89,7 +90,7 @@ def test_zero_clusters_gives_empty_centroids_and_saves(tmp_path):
 
 def test_save_load_round_trip_without_pickle(tmp_path):
     rng = np.random.default_rng(5)
-    labels = make_labels(rng.normal(size=(20, 3)), g.random_quaternions(20, rng), ["a"] * 10 + ["b"] * 10)
+    labels = make_labels(rng.normal(size=(20, 3)), random_quaternions(20, rng), ["a"] * 10 + ["b"] * 10)
     centroids = fit_centroids(labels, 3, 2)
     for suffix in (".json", ".npz"):
         loaded = Centroids.load(centroids.save(tmp_path / f"c{suffix}"))
@@ -151,7 +152,7 @@ def test_orientation_targets_lie_on_their_centroids_hemisphere(reference_dir, na
 
 def test_orientation_targets_do_not_depend_on_the_label_sign():
     rng = np.random.default_rng(4)
-    quaternions = g.random_quaternions(60, rng)
+    quaternions = random_quaternions(60, rng)
     quaternions[:3] = [[0.0, 0.6, -0.8, 0.0], [0.0, 0.0, -1.0, 0.0], [0.5, -0.5, 0.5, -0.5]]  # w = 0 ties
     labels = make_labels(rng.normal(size=(60, 3)), quaternions, ["a"] * 30 + ["b"] * 30)
     negated = make_labels(

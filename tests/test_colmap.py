@@ -1,4 +1,4 @@
-"""COLMAP models → labels (c2f.data.colmap) and Structure-from-Motion (c2f.reconstruct).
+"""COLMAP models → labels (c2f.data.colmap) and Structure-from-Motion (c2f.data.reconstruct).
 
 The fast tests build COLMAP models from known camera-to-world poses moved by a random similarity,
 through pycolmap's own types (its quaternions in x, y, z, w order), so that reading them back
@@ -11,8 +11,8 @@ import shutil
 
 import cv2
 import numpy as np
-import pycolmap
 import pytest
+from conftest import need_extra, random_quaternions
 
 from c2f.data.colmap import (
     FLAT_SEQUENCE,
@@ -23,9 +23,11 @@ from c2f.data.colmap import (
     similarity_align,
 )
 from c2f.data.labels import check_images_exist, read_labels, write_labels
+from c2f.data.reconstruct import extract_frames, parse_camera, reconstruct
 from c2f.errors import C2FError
-from c2f.geometry import matrix_to_quaternion, orientation_error_deg, quaternion_to_matrix, random_quaternions
-from c2f.reconstruct import extract_frames, parse_camera, reconstruct
+from c2f.geometry import matrix_to_quaternion, orientation_error_deg, quaternion_to_matrix
+
+pycolmap = need_extra("pycolmap", "sfm")
 
 WIDTH, HEIGHT, FOCAL = 64, 48, 58.5
 NAMES = [f"seq-0{seq}/frame-{frame:06d}.png" for seq in (1, 2) for frame in range(6)]

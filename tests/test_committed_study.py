@@ -2,13 +2,14 @@
 the README's claims table is the one generated from it."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 from conftest import REPO_ROOT
 
-from c2f.claims import claims_markdown, claims_table
-from c2f.study import ALL_SEEDS, COMMITTED_RESULTS, METHODS
+from c2f.study.accuracy import ALL_SEEDS, COMMITTED_RESULTS, METHODS
+from c2f.study.claims import claims_markdown, claims_table
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +62,7 @@ def test_the_summary_averages_match_the_per_image_errors(committed):
 
 def test_the_readme_claims_table_is_generated_from_the_committed_study(committed):
     readme = (REPO_ROOT / "README.md").read_text()
-    start = readme.index("by c2f.claims.claims_markdown -->\n") + len("by c2f.claims.claims_markdown -->\n")
+    start = readme.index("by c2f.study.claims.claims_markdown -->\n") + len("by c2f.study.claims.claims_markdown -->\n")
     end = readme.index("\n<!-- end of claims table -->")
     assert readme[start:end] == claims_markdown(committed["claims"])
 
@@ -106,6 +107,8 @@ def test_the_readmes_training_times_are_the_committed_ones(committed):
     # retrieval's two rows share one computation, counted once
     rows = [run for method, runs in committed["runs"].items() if method != "retrieval_interpolated" for run in runs]
     hours = sum(run["train_s"] for run in rows) / 3600
-    assert f"({hours:.1f} hours of training-run time" in readme
+    stated = re.search(r"([\d.]+) hours of training-run time", readme)
+    assert stated and float(stated.group(1)) == round(hours, 1)
     minutes = committed["runs"]["ms_transformer"][2]["train_s"] / 60
-    assert f"an idle machine, took {minutes:.1f} minutes" in readme
+    stated = re.search(r"took ([\d.]+) minutes", readme)
+    assert stated and float(stated.group(1)) == round(minutes, 1)

@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import random_quaternions
 
 from c2f import geometry as g
 from c2f.clustering import Centroids, cluster_targets
@@ -56,7 +57,7 @@ def data(tmp_path):
         ["seq-01"] * 6,
         paths,
         rng.normal(0, 1, (6, 3)),
-        g.random_quaternions(6, rng),
+        random_quaternions(6, rng),
         "made-up",
     )
     csv_path = write_labels(labels, tmp_path / "labels.csv")
@@ -307,7 +308,7 @@ def test_bad_jitter_values():
 def test_cluster_ids_are_the_nearest_centroids_of_the_rows_scene(data):
     rng = np.random.default_rng(8)
     centroids = Centroids(
-        ["a_scene", "b_scene"], rng.normal(0, 1, (2, 3, 3)), g.random_quaternions(4, rng).reshape(2, 2, 4)
+        ["a_scene", "b_scene"], rng.normal(0, 1, (2, 3, 3)), random_quaternions(4, rng).reshape(2, 2, 4)
     )
     dataset = make_dataset(data, targets=cluster_targets(data["labels"], centroids))
     assert dataset.scene_names == ["a_scene", "b_scene"]

@@ -7,27 +7,26 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import model_with_batch_statistics, random_quaternions
 
 import c2f.evaluate
 from c2f import geometry as g
 from c2f.clustering import cluster_targets, fit_centroids
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
+from c2f.engine.devices import synchronize
 from c2f.errors import C2FError
 from c2f.evaluate import (
     PROTOCOLS,
     RECALL_THRESHOLDS,
     evaluate_model,
     format_report,
-    inference_device,
     model_centroids,
     pose_errors,
     pose_metrics,
     predict_dataset,
     recall_name,
 )
-from c2f.model import C2FMSTransformer, ModelConfig
-from c2f.predictor import synchronize
 
 
 def perturbed(true_pose, distances, angles_deg, rng):
@@ -45,7 +44,7 @@ def test_metrics_equal_hand_computed_values():
     rng = np.random.default_rng(0)
     scene_names = ["a", "b"]
     true_scene = np.array([0] * 5 + [1] * 4)
-    true_pose = np.concatenate([rng.normal(size=(9, 3)), g.random_quaternions(9, rng)], axis=1)
+    true_pose = np.concatenate([rng.normal(size=(9, 3)), random_quaternions(9, rng)], axis=1)
     distances = np.array([0.01, 0.02, 0.45, 0.04, 3.0, 0.2, 0.09, 0.3, 7.0])  # none on a threshold
     angles = np.array([1.0, 20.0, 3.0, 4.0, 9.0, 1.0, 1.5, 12.0, 5.0])
     predicted_scene = true_scene.copy()
@@ -93,29 +92,10 @@ def test_non_finite_predictions_are_reported_not_averaged():
         pose_metrics(predicted, true_pose, [0, 0, 0], [0, 0, 0], ["a"])
 
 
-def small_model(clusters: int, seed: int = 0):
-    torch.manual_seed(seed)
-    config = ModelConfig(
-        num_scenes=2,
-        position_clusters=clusters,
-        orientation_clusters=clusters,
-        d_model=32,
-        heads=4,
-        feedforward=32,
-        head_hidden=32,
-        backbone="efficientnet-lite0",
-        position_encoder_layers=1,
-        position_decoder_layers=1,
-        orientation_encoder_layers=1,
-        orientation_decoder_layers=1,
-    )
-    return C2FMSTransformer(config).eval()
-
-
 def test_authors_protocol_takes_the_true_scenes_centroids_and_the_true_cluster(mini_data):
     labels = read_labels(mini_data / "test.csv")
     scene_names = labels.scene_names
-    model = small_model(2)
+    model = model_with_batch_statistics("efficientnet-lite0", num_scenes=2, position_clusters=2, orientation_clusters=2)
     centroids = fit_centroids(read_labels(mini_data / "train.csv"), 2, 2, scene_names)
     # centroids far apart, so that a different scene or cluster moves the pose by metres
     model.set_centroids(
@@ -157,7 +137,7 @@ def test_authors_protocol_takes_the_true_scenes_centroids_and_the_true_cluster(m
 
 def test_authors_protocol_equals_ours_without_clusters(mini_data):
     labels = read_labels(mini_data / "test.csv")
-    model = small_model(0)
+    model = model_with_batch_statistics("efficientnet-lite0", num_scenes=2, position_clusters=0, orientation_clusters=0)
     reports = {
         protocol: evaluate_model(
             model, mini_data, labels, labels.scene_names, resize=48, crop=48, progress=False, protocol=protocol
@@ -182,7 +162,7 @@ def test_the_forward_pass_is_timed_between_two_waits_for_its_device(mini_data, m
     monkeypatch.setattr(c2f.evaluate, "synchronize", lambda device: events.append(f"wait {device}"))
     # a clock that moves one second per reading, so that the mean time per image is known
     monkeypatch.setattr(c2f.evaluate.time, "perf_counter", lambda: events.append("clock") or float(next(ticks)))
-    model = small_model(2)
+    model = model_with_batch_statistics("efficientnet-lite0", num_scenes=2, position_clusters=2, orientation_clusters=2)
     model.register_forward_pre_hook(lambda module, args: events.append("forward"))
     labels = read_labels(mini_data / "test.csv")
     dataset = PoseDataset(labels, mini_data, train=False, scene_names=labels.scene_names, resize=48, crop=48)
@@ -191,12 +171,3 @@ def test_the_forward_pass_is_timed_between_two_waits_for_its_device(mini_data, m
     assert events == ["wait cpu", "clock", "forward", "wait cpu", "clock"] * batches
     assert predictions["ms_per_image"] == pytest.approx(1000.0 * batches / len(dataset))
     assert predictions["device"] == "cpu"
-
-
-def test_a_compiled_runtime_runs_on_the_cpu(monkeypatch):
-    assert inference_device("auto", "openvino") == inference_device("cpu", "torch") == torch.device("cpu")
-    # as on a machine with a GPU (what is tested is the choice made with the device resolve_device gives)
-    monkeypatch.setattr(c2f.evaluate, "resolve_device", lambda device: torch.device("cuda", 0))
-    assert inference_device("cuda") == torch.device("cuda", 0)
-    with pytest.raises(C2FError, match="--runtime onnxruntime runs on the CPU only.*--device cpu"):
-        inference_device("cuda", "onnxruntime")

@@ -3,30 +3,20 @@
 import numpy as np
 import pytest
 import torch
-from conftest import model_with_batch_statistics
+from conftest import model_with_batch_statistics, need_extra
 
-from c2f.checkpoint import make_checkpoint
-from c2f.config import TrainConfig
+from c2f.deploy.export import check_onnx, export_onnx, onnx_predict
 from c2f.errors import C2FError
-from c2f.export import check_onnx, export_onnx, onnx_predict
-from c2f.predictor import Predictor
 
-pytest.importorskip("onnx")
-onnxruntime = pytest.importorskip("onnxruntime")
+need_extra("onnx", "deploy")
+onnxruntime = need_extra("onnxruntime", "deploy")
 
 IMAGE_SIZE = 64
 
 
-def small_model(position_clusters=2, orientation_clusters=2):
-    """A tiny model with BatchNorm statistics from a real batch, so eval-mode features are not ~0."""
-    return model_with_batch_statistics(
-        "efficientnet-lite0", position_clusters=position_clusters, orientation_clusters=orientation_clusters
-    )
-
-
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    model = small_model()
+    model = model_with_batch_statistics("efficientnet-lite0")
     path = export_onnx(model, tmp_path_factory.mktemp("onnx") / "model.onnx", image_size=IMAGE_SIZE)
     return model, path
 
@@ -48,38 +38,22 @@ def test_onnx_matches_pytorch_at_any_batch_size(exported, batch):
 
 
 @pytest.mark.slow
-def test_export_of_a_checkpoint_reads_its_crop(tmp_path):
-    model = small_model(position_clusters=0, orientation_clusters=3)
-    # a training checkpoint keeps its settings, the crop among them, under "train_config"
-    checkpoint = make_checkpoint(model, train_config=TrainConfig(resize=IMAGE_SIZE, crop=IMAGE_SIZE).to_dict())
-    torch.save(checkpoint, tmp_path / "model.pt")
-    path = export_onnx(tmp_path / "model.pt", tmp_path / "out" / "model.onnx")
+def test_an_export_is_traced_at_its_image_side_and_leaves_out_empty_outputs(tmp_path):
+    model = model_with_batch_statistics("efficientnet-lite0", position_clusters=0, orientation_clusters=3)
+    path = export_onnx(model, tmp_path / "out" / "model.onnx", image_size=IMAGE_SIZE)
     images = torch.randn(2, 3, IMAGE_SIZE, IMAGE_SIZE)
     got = onnx_predict(path, images)
     # No position clusters: no (B, 0) output.
     assert set(got) == {"pose", "scene", "scene_log_probs", "orientation_cluster_log_probs"}
     assert check_onnx(model, path, images) < 1e-4
-    # the graph is traced at the checkpoint's 64 px, not another side
+    # the graph is traced at the given 64 px, not another side
     with pytest.raises(onnxruntime.capi.onnxruntime_pybind11_state.InvalidArgument):
         onnx_predict(path, torch.randn(1, 3, 2 * IMAGE_SIZE, 2 * IMAGE_SIZE))
 
 
 def test_missing_files_are_user_errors(tmp_path):
-    with pytest.raises(C2FError, match="checkpoint not found"):
-        export_onnx(tmp_path / "absent.pt", tmp_path / "x.onnx")
     with pytest.raises(C2FError, match="ONNX file not found"):
         onnx_predict(tmp_path / "absent.onnx", np.zeros((1, 3, 8, 8), np.float32))
     (tmp_path / "bad.onnx").write_bytes(b"not a model")
     with pytest.raises(C2FError, match="bad.onnx"):
         onnx_predict(tmp_path / "bad.onnx", np.zeros((1, 3, 8, 8), np.float32))
-
-
-@pytest.mark.slow
-def test_export_of_a_predictor_uses_its_model_and_crop(tmp_path):
-    model = small_model()
-    checkpoint = make_checkpoint(model, train_config=TrainConfig(resize=IMAGE_SIZE, crop=IMAGE_SIZE).to_dict())
-    predictor = Predictor.from_checkpoint(checkpoint)
-    path = export_onnx(predictor, tmp_path / "model.onnx")
-    images = torch.randn(3, 3, IMAGE_SIZE, IMAGE_SIZE)
-    assert check_onnx(model, path, images) < 1e-4
-    assert check_onnx(predictor.model, path, images) < 1e-4

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from conftest import random_quaternions
 
 from c2f import geometry as g
 
@@ -24,7 +25,7 @@ def test_quaternion_to_matrix_matches_rodrigues(rng):
 
 
 def test_random_rotations_round_trip(rng):
-    q = g.random_quaternions(2000, rng)
+    q = random_quaternions(2000, rng)
     rotation = g.quaternion_to_matrix(q)
     np.testing.assert_allclose(
         rotation @ np.swapaxes(rotation, 1, 2), np.broadcast_to(np.eye(3), rotation.shape), atol=1e-12
@@ -56,7 +57,7 @@ def test_w_near_zero_is_canonicalised():
 
 
 def test_non_unit_input_is_normalised(rng):
-    q = g.random_quaternions(10, rng)
+    q = random_quaternions(10, rng)
     scaled = q * rng.uniform(0.1, 7.0, size=(10, 1))
     np.testing.assert_allclose(g.quaternion_to_matrix(scaled), g.quaternion_to_matrix(q), atol=1e-12)
     np.testing.assert_allclose(g.orientation_error_deg(scaled, q), 0.0, atol=1e-9)
@@ -70,7 +71,7 @@ def test_zero_quaternion_is_an_error_not_nan():
 
 
 def test_product_composes_matrices_and_conjugate_inverts(rng):
-    a, b = g.random_quaternions(100, rng), g.random_quaternions(100, rng)
+    a, b = random_quaternions(100, rng), random_quaternions(100, rng)
     np.testing.assert_allclose(
         g.quaternion_to_matrix(g.quaternion_multiply(a, b)),
         g.quaternion_to_matrix(a) @ g.quaternion_to_matrix(b),
@@ -82,7 +83,7 @@ def test_product_composes_matrices_and_conjugate_inverts(rng):
 
 def test_pose_matrix_round_trip_and_inverse(rng):
     t = rng.normal(scale=5.0, size=(20, 3))
-    q = g.random_quaternions(20, rng)
+    q = random_quaternions(20, rng)
     matrix = g.pose_to_matrix(t, q)
     t2, q2 = g.matrix_to_pose(matrix)
     np.testing.assert_allclose(t2, t, atol=1e-12)
@@ -99,7 +100,7 @@ def test_position_error_is_euclidean():
 
 def test_orientation_error_equals_rotation_angle(rng):
     for _ in range(100):
-        q = g.random_quaternions(1, rng)[0]
+        q = random_quaternions(1, rng)[0]
         axis, angle = rng.standard_normal(3), rng.uniform(0, np.pi)
         rotated = g.quaternion_multiply(q, g.axis_angle_to_quaternion(axis, angle))
         assert g.orientation_error_deg(rotated, q) == pytest.approx(np.degrees(angle), abs=1e-8)
@@ -108,11 +109,11 @@ def test_orientation_error_equals_rotation_angle(rng):
 
 
 def test_orientation_error_never_nan_and_agrees_with_clamped_acos(rng):
-    q = g.random_quaternions(1000, rng)
+    q = random_quaternions(1000, rng)
     # identical inputs, where an unclamped acos of a dot product slightly above 1 gives NaN
     same = g.orientation_error_deg(q, q * (1 + 1e-16))
     assert np.all(np.isfinite(same)) and same.max() < 1e-6
-    p = g.random_quaternions(1000, rng)
+    p = random_quaternions(1000, rng)
     np.testing.assert_allclose(g.orientation_error_deg(q, p), g.orientation_error_deg_acos(q, p), atol=1e-6)
     assert np.all(g.orientation_error_deg(q, p) <= 180.0 + 1e-9)
 
@@ -134,8 +135,8 @@ def test_align_hemisphere_flips_signs_only(rng):
 
 
 def test_canonical_and_aligned_quaternions_ignore_the_sign(rng):
-    q = np.concatenate([g.random_quaternions(20, rng), [[0.0, 0.0, -0.6, 0.8], [0.0, -1.0, 0.0, 0.0]]])
-    reference = np.concatenate([g.random_quaternions(20, rng), [[1.0, 0, 0, 0], [0.0, 0.0, 1.0, 0.0]]])
+    q = np.concatenate([random_quaternions(20, rng), [[0.0, 0.0, -0.6, 0.8], [0.0, -1.0, 0.0, 0.0]]])
+    reference = np.concatenate([random_quaternions(20, rng), [[1.0, 0, 0, 0], [0.0, 0.0, 1.0, 0.0]]])
     signs = np.where(np.arange(len(q)) % 2 == 0, -1.0, 1.0)[:, None]
     for function in (g.canonical_quaternion, lambda x: g.align_to(x, reference)):
         np.testing.assert_array_equal(function(q * signs), function(q))

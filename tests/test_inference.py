@@ -6,14 +6,15 @@ import torch
 from conftest import model_with_batch_statistics
 from torch import nn
 
-from c2f.bench import bf16_supported, pose_difference
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
 from c2f.data.synthetic import ensure_rendered
-from c2f.inference import PreparedModel, fold_backbone_batch_norms, fold_batch_norm, prepare_for_inference
+from c2f.deploy.inference import PreparedModel, fold_backbone_batch_norms, fold_batch_norm, prepare_for_inference
+from c2f.engine.devices import bf16_supported
 from c2f.model import C2FMSTransformer
 from c2f.predictor import Predictor
-from c2f.train import ensure_trained
+from c2f.study.bench import pose_difference
+from c2f.study.cache import ensure_trained
 
 SELECTIONS = ("scene", "position_cluster", "orientation_cluster")
 
@@ -108,7 +109,7 @@ def test_bf16_weights_are_resident_and_the_heads_stay_fp32():
     assert model.position_input_proj.weight.dtype == torch.bfloat16
     for module in (model.scene_classifier, model.position_head.output, model.orientation_head.output):
         assert module.weight.dtype == torch.float32
-    assert prepared.position_centroids.dtype == torch.float32
+    assert prepared.model.position_centroids.dtype == torch.float32
     assert model.backbone._conv_stem.weight.dtype == torch.float32  # fp32 backbone by default
     # Both residual streams stay fp32: the encoders' (tokens cast up) and the decoders' (their
     # zeros take the dtype of the fp32 scene queries); only products' inputs are rounded.
@@ -171,7 +172,7 @@ def test_the_wrapper_holds_the_policy_and_composes_the_models_stages():
     prepared = prepare_for_inference(model, torch.bfloat16)
     assert isinstance(prepared, PreparedModel) and isinstance(prepared.model, C2FMSTransformer)
     assert (prepared.dtype, prepared.backbone_dtype, prepared.channels_last) == (torch.bfloat16, None, True)
-    assert prepared.config == model.config and not prepared.training
+    assert not prepared.training and not hasattr(prepared, "config")  # a runner, not an imitation of the model
     assert not any(parameter.requires_grad for parameter in prepared.parameters())
     # Every argument of the model's forward, and the same output keys.
     images = torch.randn(2, 3, 64, 64, generator=torch.Generator().manual_seed(4))

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from c2f.intervals import (
+from c2f.study.intervals import (
     Interval,
     average_of_scene_means,
     average_of_scene_medians,

@@ -4,8 +4,8 @@ import csv
 
 import numpy as np
 import pytest
+from conftest import random_quaternions
 
-from c2f import geometry as g
 from c2f.clustering import fit_centroids
 from c2f.data.labels import (
     COLUMNS,
@@ -34,7 +34,7 @@ def random_labels(count=12, seed=0) -> Labels:
         [f"seq-{i % 4 + 1:02d}" for i in range(count)],
         [f"{s}/seq-01/frame-{i:06d}.color.png" for i, s in enumerate(scenes)],
         rng.normal(0, 3, (count, 3)),
-        g.random_quaternions(count, rng),
+        random_quaternions(count, rng),
         "made-up",
     )
 

@@ -1,4 +1,4 @@
-"""``c2f.paper`` against the paper: the tables are read again, independently, from the LaTeX source
+"""``c2f.study.paper`` against the paper: the tables are read again, independently, from the LaTeX source
 (skipped when ``../shared`` is absent) and compared cell by cell; then the data's own consistency:
 scene names, averages against their scenes, and the tables that repeat each other."""
 
@@ -7,11 +7,11 @@ import re
 import pytest
 from conftest import REPO_ROOT, absent_shared
 
-from c2f import paper
+from c2f.study import paper
 
 PAPER_TEX = REPO_ROOT.parent / "shared" / "paper" / "c2f-ms-transformer.tex"
 LABELS = {"cambridge": "tb:cambridge_rank", "7scenes": "tb:7scenes_rank"}
-# The tables' row texts that c2f.paper spells differently (everything else is used as printed).
+# The tables' row texts that c2f.study.paper spells differently (everything else is used as printed).
 RENAMED = {
     "ActiveSearch": "Active Search",
     "MS-Trans": "MS-Transformer",
@@ -20,7 +20,7 @@ RENAMED = {
     "c2f-MS-Trans (ours)": "c2f-MS-Transformer",
 }
 # Rows whose printed average is not the mean of their own scenes, beyond the rounding of the
-# printed digits (kept as printed in c2f.paper; see its comments). The last test checks that each
+# printed digits (kept as printed in c2f.study.paper; see its comments). The last test checks that each
 # really disagrees, so this list cannot hide a transcription error.
 AVERAGE_DISAGREES = {("cambridge", "InLoc"), ("cambridge", "LSTM-PN"), ("7scenes", "InLoc"), ("7scenes", "MSPN")}
 
@@ -54,7 +54,7 @@ def table_rows(tex: str, label: str) -> list[list[str]]:
 
 
 def accuracy_rows(tex: str, dataset: str) -> list[tuple[str, str, list[tuple[float, float]]]]:
-    """(family, method as c2f.paper names it, (m, deg) per column) for every row of Table II/III."""
+    """(family, method as c2f.study.paper names it, (m, deg) per column) for every row of Table II/III."""
     rows, family = [], None
     for cells in table_rows(tex, LABELS[dataset]):
         group = re.search(r"\\rotatebox\[origin=c\]\{90\}\{([^}]*)\}", cells[0])
@@ -238,7 +238,7 @@ def test_median_error_helper():
 
 
 def test_the_readme_headline_states_the_papers_numbers():
-    """The README's headline claims quote c2f.paper's values (Tables XI, XII), none typed from memory."""
+    """The README's headline claims quote c2f.study.paper's values (Tables XI, XII), none typed from memory."""
     readme = (REPO_ROOT / "README.md").read_text()
     headline = readme[readme.index("**The paper's headline claims**") :].split("\n\n")[0]
     at_1000 = paper.SCALABILITY[1000]

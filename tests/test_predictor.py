@@ -3,18 +3,20 @@
 import numpy as np
 import pytest
 import torch
-from conftest import model_with_batch_statistics, old_checkpoint_files
+from conftest import model_with_batch_statistics, need_extra, old_checkpoint_files
 
 import c2f.checkpoint
+import c2f.predictor
 from c2f.checkpoint import make_checkpoint
-from c2f.cli import main
+from c2f.cli.main import main
 from c2f.config import TrainConfig
 from c2f.data.labels import Labels, read_labels
+from c2f.deploy.export import export_onnx
+from c2f.engine.devices import resolve_device
 from c2f.errors import C2FError
-from c2f.evaluate import evaluate_checkpoint, predict_images
-from c2f.export import export_onnx
-from c2f.inference import PreparedModel
-from c2f.predictor import Predictor, resolve_device
+from c2f.evaluate import evaluate_predictor
+from c2f.model import C2FMSTransformer
+from c2f.predictor import Predictor, runtime_device
 
 SIZE = 48  # the mini data's images are 64×48
 
@@ -67,9 +69,11 @@ def test_a_prepared_predictor_gives_the_same_poses(model_and_scenes):
     model, scene_names = model_and_scenes
     checkpoint = make_checkpoint(model, scene_names)
     plain = Predictor.from_checkpoint(checkpoint, device="cpu")
-    fast = Predictor.from_checkpoint(checkpoint, dtype=torch.float32)
-    assert isinstance(fast.model, PreparedModel) and not isinstance(plain.model, PreparedModel)
-    assert plain.device == torch.device("cpu")
+    fast = Predictor.from_checkpoint(checkpoint, runtime="torch")
+    # one wrapper: the Predictor keeps the model itself and, for a runtime, a runner beside it
+    assert plain.runner is None and isinstance(fast.model, C2FMSTransformer)
+    assert fast.runner is not None and not hasattr(fast.runner, "config")
+    assert plain.device == fast.device == torch.device("cpu")
     images = torch.randn(3, 3, SIZE, SIZE, generator=torch.Generator().manual_seed(1))
     expected, got = plain.predict(images), fast.predict(images)
     torch.testing.assert_close(got["pose"], expected["pose"], atol=1e-5, rtol=1e-5)
@@ -81,11 +85,11 @@ def test_every_command_reads_the_checkpoint_once(model_and_scenes, mini_data, tm
     model, scene_names = model_and_scenes
     path = tmp_path / "model.pt"
     torch.save(make_checkpoint(model, scene_names, train_config=TrainConfig(resize=SIZE, crop=SIZE).to_dict()), path)
-    report = evaluate_checkpoint(path, mini_data, mini_data / "test.csv", progress=False)
+    report = evaluate_predictor(Predictor.from_checkpoint(path), mini_data, mini_data / "test.csv", progress=False)
     assert reads == [str(path)] and report["average"]["images"] > 0
     reads.clear()
     image = mini_data / read_labels(mini_data / "test.csv").img_path[0]
-    (predicted,) = predict_images(path, [image])
+    (predicted,) = Predictor.from_checkpoint(path).predict_files([image])
     assert reads == [str(path)] and predicted["scene"] in scene_names
     for command in (
         [
@@ -97,7 +101,8 @@ def test_every_command_reads_the_checkpoint_once(model_and_scenes, mini_data, tm
             "--labels",
             str(mini_data / "test.csv"),
             "--no-progress",
-            "--fast",
+            "--runtime",
+            "torch",
         ],
         ["predict", "--checkpoint", str(path), str(image)],
     ):
@@ -105,11 +110,11 @@ def test_every_command_reads_the_checkpoint_once(model_and_scenes, mini_data, tm
         assert main(command) == 0
         assert reads == [str(path)], command
     capsys.readouterr()
-    pytest.importorskip("onnx")
+    need_extra("onnx", "deploy")
     reads.clear()
-    export_onnx(path, tmp_path / "model.onnx")
+    export_onnx(Predictor.from_checkpoint(path).model, tmp_path / "model.onnx", image_size=SIZE)
     assert reads == [str(path)]
-    pytest.importorskip("onnxruntime")
+    need_extra("onnxruntime", "deploy")
     reads.clear()
     assert main(["export", "--checkpoint", str(path), "--onnx", str(tmp_path / "cli.onnx")]) == 0
     assert reads == [str(path)]
@@ -122,18 +127,19 @@ def test_the_training_scenes_setting_leaves_other_rows_out(model_and_scenes, min
         model, scene_names, TrainConfig(resize=SIZE, crop=SIZE, scenes=scene_names[:1]).to_dict()
     )
     torch.save(training, tmp_path / "training.pt")
-    report = evaluate_checkpoint(tmp_path / "training.pt", mini_data, mini_data / "test.csv", progress=False)
+    predictor = Predictor.from_checkpoint(tmp_path / "training.pt")
+    report = evaluate_predictor(predictor, mini_data, mini_data / "test.csv", progress=False)
     labels = read_labels(mini_data / "test.csv")
     assert set(report["scenes"]) == {scene_names[0]}
     assert report["left_out"] == {name: labels.scene.count(name) for name in scene_names[1:]}
     assert np.isfinite(report["average"]["median_position_m"])
     # with a split, only that split's rows are counted as left out
     both = Labels.concatenate([read_labels(mini_data / "train.csv"), labels], source="both.csv")
-    report = evaluate_checkpoint(tmp_path / "training.pt", mini_data, both, split="test", progress=False)
+    report = evaluate_predictor(predictor, mini_data, both, split="test", progress=False)
     assert report["left_out"] == {name: labels.scene.count(name) for name in scene_names[1:]}
     only_other = labels.select(scenes=scene_names[1:])
     with pytest.raises(C2FError, match="every row is of a scene the model was not trained on"):
-        evaluate_checkpoint(tmp_path / "training.pt", mini_data, only_other, progress=False)
+        evaluate_predictor(predictor, mini_data, only_other, progress=False)
 
 
 def test_unreadable_images_are_user_errors(model_and_scenes, tmp_path):
@@ -162,3 +168,27 @@ def test_devices_resolve_and_a_missing_one_is_a_user_error(model_and_scenes, tmp
         Predictor.from_checkpoint(tmp_path / "absent.pt", device="gpu")
     model, scene_names = model_and_scenes
     assert Predictor.from_checkpoint(make_checkpoint(model, scene_names), device="auto").device == expected
+
+
+def test_a_compiled_runtime_runs_on_the_cpu(monkeypatch):
+    assert runtime_device("openvino", "auto") == runtime_device("torch", "cpu") == torch.device("cpu")
+    assert runtime_device("eager", None) == torch.device("cpu")  # the default keeps the model on the CPU
+    # as on a machine with a GPU (what is tested is the choice made with the device resolve_device gives)
+    monkeypatch.setattr(c2f.predictor, "resolve_device", lambda device: torch.device("cuda", 0))
+    assert runtime_device("eager", "cuda") == runtime_device("torch", "cuda") == torch.device("cuda", 0)
+    with pytest.raises(C2FError, match="--runtime onnxruntime runs on the CPU only.*--device cpu"):
+        runtime_device("onnxruntime", "cuda")
+
+
+@pytest.mark.parametrize(
+    "runtime, precision, calibration, message",
+    [
+        ("tensorrt", "fp32", None, "unknown runtime 'tensorrt'"),
+        ("eager", "bf16", None, "the eager runtime is the model as trained, in fp32"),
+        ("openvino", "int8", None, "int8 needs calibration images"),
+        ("torch", "fp16", None, "unknown precision 'fp16'"),
+    ],
+)
+def test_a_runtime_choice_that_cannot_run_is_one_error_before_any_reading(runtime, precision, calibration, message):
+    with pytest.raises(C2FError, match=message):
+        Predictor.from_checkpoint("missing.pt", runtime=runtime, precision=precision, calibration=calibration)

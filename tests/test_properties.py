@@ -716,7 +716,7 @@ def test_prepare_7scenes_gives_one_row_per_pose_file_and_survives_the_csv(tree):
         root = Path(folder)
         expected = write_seven_scenes(root, tree)
         labels = sevenscenes.prepare_7scenes(root)
-        path, written = sevenscenes.prepare_7scenes_to_csv(root, root / "labels.csv")
+        path = write_labels(labels, root / "labels.csv")
         back = read_labels(path)
     assert len(labels) == len(expected) == len(back)
     assert list(zip(labels.scene, labels.split, labels.seq, labels.img_path, strict=True)) == [e[:4] for e in expected]
@@ -726,7 +726,6 @@ def test_prepare_7scenes_gives_one_row_per_pose_file_and_survives_the_csv(tree):
     assert np.all(labels.orientation[:, 0] >= 0)
     np.testing.assert_allclose(np.linalg.norm(labels.orientation, axis=1), 1.0, atol=1e-15)
     assert_same_table(back, labels)
-    np.testing.assert_array_equal(written.position, labels.position)
 
 
 @FILES
@@ -925,7 +924,7 @@ def test_prepare_cambridge_keeps_every_row_in_file_order_and_survives_the_csv(sc
                     (root / scene / f"{image[2]}.png").write_bytes(b"")
                     expected.append((scene, split, image[1], f"{scene}/{image[2]}.png", t, q))
         labels = cambridge.prepare_cambridge(root)
-        path, _ = cambridge.prepare_cambridge_to_csv(root, root / "labels.csv")
+        path = write_labels(labels, root / "labels.csv")
         back = read_labels(path)
     assert len(labels) == len(expected) == len(back)
     assert list(zip(labels.scene, labels.split, labels.seq, labels.img_path, strict=True)) == [e[:4] for e in expected]

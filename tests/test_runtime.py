@@ -7,25 +7,24 @@ import os
 import numpy as np
 import pytest
 import torch
-from conftest import REPO_ROOT, model_with_batch_statistics, run_cli
-from test_runtime_process import CHILD_PROCESS
+from conftest import CHILD_PROCESS, REPO_ROOT, model_with_batch_statistics, need_extra, run_cli
 
-from c2f.bench import output_difference
-from c2f.bench_runtimes import QUICK_RUNTIMES, RUNTIME_ROW_FIELDS, reference_set, runtime_study, runtimes_markdown
+from c2f.deploy.export import export_onnx
+from c2f.deploy.runtime import CALIBRATION_IMAGES, NOT_OFFERED, RUNTIMES, compile_model, export_openvino
+from c2f.engine.devices import bf16_supported
 from c2f.errors import C2FError
-from c2f.export import export_onnx
-from c2f.inference import bf16_supported
-from c2f.runtime import CALIBRATION_IMAGES, NOT_OFFERED, RUNTIMES, compile_model, export_openvino
-from c2f.train import cached_run, ensure_trained
+from c2f.study.bench import output_difference
+from c2f.study.cache import cached_run, ensure_trained
+from c2f.study.runtimes import QUICK_RUNTIMES, RUNTIME_ROW_FIELDS, reference_set, runtime_study, runtimes_markdown
 
 # OpenVINO and NNCF bring native thread pools of their own (TBB) beside PyTorch's OpenMP; after
 # these tests ran inside the long pytest process, a later test once died of a segmentation fault.
 # So this module runs in a process of its own, started by tests/test_runtime_process.py.
 if os.environ.get(CHILD_PROCESS) != "1":
     pytest.skip("runs in a process of its own (tests/test_runtime_process.py)", allow_module_level=True)
-pytest.importorskip("onnxruntime")
-openvino = pytest.importorskip("openvino")
-pytest.importorskip("nncf")
+need_extra("onnxruntime", "deploy")
+openvino = need_extra("openvino", "deploy")
+need_extra("nncf", "deploy")
 
 IMAGE_SIZE = 64
 # What reduced precision may move the trained tiny model's pose (median over its test images) and
@@ -169,8 +168,8 @@ def test_evaluate_with_openvino_equals_evaluate(tmp_path):
 def test_the_readme_runtimes_table_is_generated_from_the_committed_bench():
     committed = json.loads((REPO_ROOT / "data" / "results" / "runtimes_bench.json").read_text())
     readme = (REPO_ROOT / "README.md").read_text()
-    start = readme.index("by c2f.bench_runtimes.runtimes_markdown -->\n") + len(
-        "by c2f.bench_runtimes.runtimes_markdown -->\n"
+    start = readme.index("by c2f.study.runtimes.runtimes_markdown -->\n") + len(
+        "by c2f.study.runtimes.runtimes_markdown -->\n"
     )
     assert readme[start : readme.index("\n<!-- end of runtimes table -->")] == runtimes_markdown(committed)
     assert f"calibrated on {CALIBRATION_IMAGES} training images" in readme

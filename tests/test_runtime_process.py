@@ -12,8 +12,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import CHILD_PROCESS
 
-CHILD_PROCESS = "C2F_RUNTIME_TESTS_CHILD"  # set in the child: tests/test_runtime.py runs only there
 RUNTIME_TESTS = Path(__file__).with_name("test_runtime.py")
 pytestmark = pytest.mark.slow  # a few minutes: it may train the tiny model first
 

@@ -5,10 +5,11 @@ import csv
 import cv2
 import numpy as np
 import pytest
+from conftest import random_quaternions
 
 from c2f import geometry as g
-from c2f.data.labels import read_labels
-from c2f.data.sevenscenes import prepare_7scenes, prepare_7scenes_to_csv
+from c2f.data.labels import read_labels, write_labels
+from c2f.data.sevenscenes import prepare_7scenes
 from c2f.errors import C2FError
 from c2f.geometry import nearest_rotation
 
@@ -27,7 +28,7 @@ def write_pose(path, matrix):
 
 def random_pose(rng) -> np.ndarray:
     matrix = np.eye(4)
-    matrix[:3, :3] = g.quaternion_to_matrix(g.random_quaternions(1, rng)[0])
+    matrix[:3, :3] = g.quaternion_to_matrix(random_quaternions(1, rng)[0])
     matrix[:3, 3] = rng.uniform(-2, 2, 3)
     return matrix
 
@@ -123,7 +124,7 @@ def test_slightly_non_orthonormal_rotation_is_projected_to_the_nearest_rotation(
 
 def test_nearest_rotation_is_the_polar_factor():
     rng = np.random.default_rng(3)
-    rotation = g.quaternion_to_matrix(g.random_quaternions(1, rng)[0])
+    rotation = g.quaternion_to_matrix(random_quaternions(1, rng)[0])
     stretch = np.diag([1.01, 0.99, 1.0])  # symmetric positive: polar decomposition R·S
     projected, distance = nearest_rotation(rotation @ stretch)
     np.testing.assert_allclose(projected, rotation, atol=1e-12)
@@ -235,11 +236,12 @@ def test_root_and_requested_scene_errors(tmp_path):
         prepare_7scenes(tmp_path, scenes=["chess", "heads"])
 
 
-def test_prepare_to_csv_writes_a_table_that_reads_back(tmp_path):
+def test_prepared_labels_written_read_back_the_same(tmp_path):
     make_scene(tmp_path / "raw", "chess", frames=3)
-    path, labels = prepare_7scenes_to_csv(tmp_path / "raw", tmp_path / "out" / "chess.csv")
-    assert labels.source == str(path)
+    labels = prepare_7scenes(tmp_path / "raw")
+    path = write_labels(labels, tmp_path / "out" / "chess.csv")
     back = read_labels(path)
+    labels.source = str(path)  # so that row numbers point into the written file
     assert back.img_path == labels.img_path and back.split == labels.split and back.seq == labels.seq
     np.testing.assert_array_equal(back.position, labels.position)
     np.testing.assert_allclose(back.orientation, labels.orientation, atol=1e-15)

@@ -1,4 +1,4 @@
-"""The SfM check of the renderer (c2f.sfm_check): COLMAP, from pixels alone, must agree with the
+"""The SfM check of the renderer (c2f.study.sfm_check): COLMAP, from pixels alone, must agree with the
 poses the renderer says it rendered, on every tiny scene.
 
 The thresholds are the issue's: at least 80 % of each scene's frames registered, a median
@@ -12,10 +12,13 @@ import shutil
 from pathlib import Path
 
 import pytest
+from conftest import need_extra
 
 from c2f.data.synthetic import RENDERER_VERSION, ensure_rendered
 from c2f.errors import C2FError
-from c2f.sfm_check import MAX_MEDIAN_ERROR, MIN_REGISTERED, check_scene, format_sfm_check, sfm_check
+from c2f.study.sfm_check import MAX_MEDIAN_ERROR, MIN_REGISTERED, check_scene, format_sfm_check, sfm_check
+
+need_extra("pycolmap", "sfm")
 
 RESULTS = Path(__file__).resolve().parents[1] / "data" / "results"
 COMMITTED = ("sfm_tiny_renderer3.json", "sfm_tiny.json", "sfm_bench.json")

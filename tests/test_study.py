@@ -11,28 +11,29 @@ import pytest
 import torch
 from conftest import REPO_ROOT, tiny_overrides
 
-from c2f.baselines import ImageRetrieval, PoseNetAPR, train_apr
 from c2f.checkpoint import read_checkpoint
-from c2f.claims import claims
 from c2f.config import TrainConfig, apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
 from c2f.data.synthetic import ensure_rendered
 from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, predict_dataset, recall_name
 from c2f.geometry import orientation_error_deg, position_error
-from c2f.intervals import average_of_scene_means, average_of_scene_medians
 from c2f.model import model_from_checkpoint
-from c2f.study import (
+from c2f.study.accuracy import (
     ALL_SEEDS,
     MAIN_CLUSTERS,
     METHOD_LABELS,
     METHODS,
-    format_accuracy,
     run_accuracy,
     study_config,
     study_overrides,
 )
-from c2f.train import ensure_trained, start_run, train
+from c2f.study.accuracy_report import format_accuracy
+from c2f.study.baselines import ImageRetrieval, PoseNetAPR, train_apr
+from c2f.study.cache import ensure_trained
+from c2f.study.claims import claims
+from c2f.study.intervals import average_of_scene_means, average_of_scene_medians
+from c2f.train import start_run, train
 
 
 def median_errors(predicted, true):
@@ -298,7 +299,7 @@ def test_bench_accuracy_rejects_a_bad_repeat_count():
 
 @pytest.mark.slow
 def test_saved_rows_are_read_back_instead_of_recomputed(tmp_path, monkeypatch):
-    import c2f.study as study_module
+    import c2f.study.accuracy as study_module
 
     rows = tmp_path / "rows"
     first = study_module.accuracy_study(quick=True, seeds=(0,), log=None, rows_dir=rows)
@@ -323,7 +324,7 @@ def test_saved_rows_are_read_back_instead_of_recomputed(tmp_path, monkeypatch):
 
 
 def test_without_training_missing_runs_make_a_partial_study(tmp_path, monkeypatch):
-    import c2f.study as study_module
+    import c2f.study.accuracy as study_module
 
     monkeypatch.setattr(study_module, "cached_run", lambda *args, **kwargs: (None, None, None, False))
     methods = ("ms_transformer", "c2f_init")

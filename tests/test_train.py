@@ -16,8 +16,10 @@ from conftest import REFERENCE, REPO_ROOT, tiny_overrides
 from c2f.checkpoint import read_checkpoint as load_checkpoint
 from c2f.data.labels import read_labels, write_labels
 from c2f.errors import C2FError
+from c2f.evaluate import evaluate_predictor
 from c2f.model import model_from_checkpoint
 from c2f.official import official_state_dict
+from c2f.predictor import Predictor
 from c2f.train import apply_overrides, load_preset, read_metrics, train
 
 
@@ -152,22 +154,19 @@ def test_truncated_and_foreign_checkpoints_give_clear_errors(mini_data, tmp_path
     with pytest.raises(C2FError, match="does not fit the config"):
         model_from_checkpoint(other, "other.pt")
     # labels with a scene the checkpoint does not know
-    from c2f.evaluate import evaluate_checkpoint
-
     labels = (mini_data / "test.csv").read_text().splitlines()
     scene = labels[1].split(",")[0]
     (tmp_path / "foreign.csv").write_text(
         "\n".join([labels[0]] + [line.replace(scene, "elsewhere", 1) for line in labels[1:]])
     )
     with pytest.raises(C2FError, match="scene 'elsewhere' is not one of the model's scenes"):
-        evaluate_checkpoint(last, mini_data, tmp_path / "foreign.csv", progress=False)
+        evaluate_predictor(Predictor.from_checkpoint(last), mini_data, tmp_path / "foreign.csv", progress=False)
 
 
 def test_predict_and_evaluate_agree(mini_data, tmp_path):
-    from c2f.evaluate import evaluate_checkpoint, predict_images
-
     last = train(config_for_tests(epochs=1), mini_data, mini_data / "train.csv", tmp_path / "run", log=lambda *_: None)
-    report = evaluate_checkpoint(last, mini_data, mini_data / "test.csv", tmp_path / "report.json", progress=False)
+    predictor = Predictor.from_checkpoint(last)
+    report = evaluate_predictor(predictor, mini_data, mini_data / "test.csv", tmp_path / "report.json", progress=False)
     saved = json.loads((tmp_path / "report.json").read_text())
     assert set(saved["scenes"]) <= set(saved["scene_names"]) and "average" in saved and "scene_accuracy" in saved
     for values in saved["scenes"].values():
@@ -175,7 +174,7 @@ def test_predict_and_evaluate_agree(mini_data, tmp_path):
     rows = (tmp_path / "report.predictions.csv").read_text().splitlines()[1:]
     assert len(rows) == report["average"]["images"]
     first = rows[0].split(",")
-    predicted = predict_images(last, [mini_data / first[0]])[0]
+    predicted = predictor.predict_files([mini_data / first[0]])[0]
     assert predicted["scene"] == first[2]
     np.testing.assert_allclose(predicted["t"] + predicted["q"], [float(v) for v in first[3:10]], atol=1e-5)
     result = subprocess.run(
@@ -188,17 +187,31 @@ def test_predict_and_evaluate_agree(mini_data, tmp_path):
     assert result.returncode == 0, result.stderr
     line = json.loads(result.stdout.strip().splitlines()[-1])
     assert set(line) == {"image", "scene", "t", "q"} and line["scene"] == first[2]
-    # The prepared fp32 model (--fast) reports the same errors; the report says which model ran.
-    fast = evaluate_checkpoint(
-        last, mini_data, mini_data / "test.csv", tmp_path / "fast.json", progress=False, dtype=torch.float32
+    # The prepared fp32 model (--runtime torch) reports the same errors; the report says which model ran.
+    fast = evaluate_predictor(
+        Predictor.from_checkpoint(last, runtime="torch"),
+        mini_data,
+        mini_data / "test.csv",
+        tmp_path / "fast.json",
+        progress=False,
     )
-    assert json.loads((tmp_path / "fast.json").read_text())["inference_dtype"] == "float32"
-    assert saved["inference_dtype"] is None
+    assert json.loads((tmp_path / "fast.json").read_text())["runtime"] == "torch"
+    assert saved["runtime"] == "eager" and saved["precision"] == "fp32"
     for name, values in report["scenes"].items():
         assert fast["scenes"][name]["median_position_m"] == pytest.approx(values["median_position_m"], abs=1e-5)
         assert fast["scenes"][name]["scene_accuracy"] == values["scene_accuracy"]
     result = subprocess.run(
-        [sys.executable, "-m", "c2f", "predict", "--fast", "--checkpoint", str(last), str(mini_data / first[0])],
+        [
+            sys.executable,
+            "-m",
+            "c2f",
+            "predict",
+            "--runtime",
+            "torch",
+            "--checkpoint",
+            str(last),
+            str(mini_data / first[0]),
+        ],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
@@ -408,8 +421,8 @@ def test_loader_workers_change_no_weight(mini_data, tmp_path):
 @pytest.mark.slow
 def test_bf16_runs_the_model_under_autocast_and_the_loss_in_fp32(mini_data, tmp_path):
     from c2f.data.dataset import PoseDataset
+    from c2f.engine.run import TrainingModule
     from c2f.loss import C2FLoss
-    from c2f.run import TrainingModule
 
     no_clusters = {"model.position_clusters": 0, "model.orientation_clusters": 0}
     first = train(
@@ -460,3 +473,24 @@ def test_a_checkpoint_from_when_batch_size_was_per_process_resumes_at_its_global
         train(config_for_tests(epochs=2), mini_data, mini_data / "train.csv", tmp_path / "w", log=None)
     )
     assert state["resume"]["step"] == whole["resume"]["step"]  # the same steps per epoch as a run at batch 2
+
+
+def test_training_puts_back_the_global_flags_it_turned(mini_data, tmp_path, monkeypatch):
+    monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
+    assert not torch.are_deterministic_algorithms_enabled()
+    during = []
+
+    def record(step, terms):
+        during.append((torch.are_deterministic_algorithms_enabled(), os.environ.get("CUBLAS_WORKSPACE_CONFIG")))
+
+    train(
+        config_for_tests(epochs=1, deterministic=True),
+        mini_data,
+        mini_data / "train.csv",
+        tmp_path / "run",
+        log=lambda *_: None,
+        on_step=record,
+    )
+    assert during and all(enabled and workspace for enabled, workspace in during)  # the run had them on
+    assert not torch.are_deterministic_algorithms_enabled()  # ... and the caller has them off again
+    assert "CUBLAS_WORKSPACE_CONFIG" not in os.environ

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders, write_labels
+from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders
 from c2f.errors import C2FError
 from c2f.geometry import quaternion_norm
 
@@ -119,14 +119,3 @@ def prepare_cambridge(root, scenes=None, check_images: bool = True) -> Labels:
         orientation=np.array([r[5] for r in rows]),
         source=f"<Cambridge labels prepared from {root}>",
     )
-
-
-def prepare_cambridge_to_csv(root, out, scenes=None, check_images: bool = True) -> tuple[Path, Labels]:
-    """:func:`prepare_cambridge` then :func:`~c2f.data.labels.write_labels` to ``out``.
-
-    The returned table's ``source`` is ``out``, so its row numbers point into the written file.
-    """
-    labels = prepare_cambridge(root, scenes, check_images)
-    path = write_labels(labels, out)
-    labels.source = str(path)
-    return path, labels

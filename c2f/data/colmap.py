@@ -2,7 +2,7 @@
 
 A COLMAP model is a folder holding ``cameras``, ``images`` and ``points3D`` (newer COLMAP versions
 add ``rigs`` and ``frames``), all ``.bin`` or all ``.txt``: the ``sparse/0`` of a COLMAP run, or
-what :func:`c2f.reconstruct.reconstruct` writes. Each registered image becomes one row::
+what :func:`c2f.data.reconstruct.reconstruct` writes. Each registered image becomes one row::
 
     scene=NAME, split=train|test, seq=<the image's sub-folder, or seq-01 for a flat folder>,
     img_path=<IMAGES_DIR/name relative to the data root>, t = camera centre, q = camera-to-world
@@ -42,13 +42,16 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pycolmap
 
 from c2f.data.labels import Labels, parse_finite, read_labels, read_text_lines
-from c2f.errors import C2FError
+from c2f.errors import C2FError, require
 from c2f.geometry import matrix_to_quaternion, nearest_rotation, quaternion_to_matrix
+
+if TYPE_CHECKING:  # for annotations only: pycolmap (the sfm extra) is imported where it is used
+    import pycolmap
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 #: The files every COLMAP model has; ``rigs`` and ``frames`` exist only in newer versions' models.
@@ -149,6 +152,7 @@ def model_format(model_dir) -> str:
 
 def read_model(model_dir) -> pycolmap.Reconstruction:
     """The COLMAP model in ``model_dir`` (binary or text), pycolmap's errors rephrased."""
+    pycolmap = require("pycolmap", "COLMAP")
     extension = model_format(model_dir)
     reconstruction = pycolmap.Reconstruction()
     try:

@@ -29,12 +29,12 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from c2f.backbone import IMAGENET_MEAN, IMAGENET_STD
+from c2f.data import IMAGENET_MEAN, IMAGENET_STD
 from c2f.data.labels import Labels, check_images_exist, read_labels
 from c2f.errors import C2FError
 from c2f.geometry import canonical_quaternion
 
-# the normalisation the ImageNet weights expect, defined once in c2f.backbone
+# the normalisation the ImageNet weights expect, defined once in c2f.data
 _MEAN = np.array(IMAGENET_MEAN, dtype=np.float32)
 _STD = np.array(IMAGENET_STD, dtype=np.float32)
 #: ITU-R 601 luma weights, as torchvision's ``rgb_to_grayscale`` uses them.

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders, write_labels
+from c2f.data.labels import Labels, parse_finite, read_text_lines, scene_folders
 from c2f.errors import C2FError
 from c2f.geometry import matrix_to_quaternion, nearest_rotation
 
@@ -191,14 +191,3 @@ def prepare_7scenes(root, scenes=None) -> Labels:
         orientation=np.array([r[5] for r in rows]),
         source=f"<7-Scenes labels prepared from {root}>",
     )
-
-
-def prepare_7scenes_to_csv(root, out, scenes=None) -> tuple[Path, Labels]:
-    """:func:`prepare_7scenes` then :func:`~c2f.data.labels.write_labels` to ``out``.
-
-    The returned table's ``source`` is ``out``, so its row numbers point into the written file.
-    """
-    labels = prepare_7scenes(root, scenes)
-    path = write_labels(labels, out)
-    labels.source = str(path)
-    return path, labels

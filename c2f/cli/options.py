@@ -10,8 +10,7 @@ import argparse
 from pathlib import Path
 
 from c2f.data.labels import describe_dropped, read_labels
-from c2f.evaluate import inference_options
-from c2f.runtime import PRECISIONS, RUNTIMES
+from c2f.deploy import PRECISIONS, RUNTIMES
 
 
 def int_in(low: int, high: int | None = None):
@@ -34,16 +33,20 @@ positive_int, non_negative_int = int_in(1), int_in(0)
 
 
 def add_inference_options(parser) -> None:
+    """``--runtime``, ``--precision``, ``--calibration``, ``--device``: how
+    :meth:`c2f.predictor.Predictor.from_checkpoint` runs the model (:func:`predictor_options`)."""
     parser.add_argument(
         "--runtime",
-        choices=RUNTIMES,
-        help="run the model compiled for this runtime, on the CPU (c2f.runtime; default: the PyTorch model as loaded)",
+        choices=("eager", *RUNTIMES),
+        default="eager",
+        help="eager (default): the model as trained; torch: BatchNorm folded, channels-last (bf16 with "
+        "--precision bf16); onnxruntime, openvino: our ONNX export, on the CPU",
     )
     parser.add_argument(
         "--precision",
         choices=PRECISIONS,
         default="fp32",
-        help="with --runtime: fp32 (default), bf16 (native bf16 CPUs and GPUs) or int8 (openvino, NNCF; "
+        help="fp32 (default), bf16 (torch, openvino: native bf16 CPUs and GPUs) or int8 (openvino, NNCF; "
         "needs --calibration)",
     )
     parser.add_argument(
@@ -52,15 +55,17 @@ def add_inference_options(parser) -> None:
         help="int8: a labels CSV whose train rows calibrate the quantiser (image paths relative to --data, "
         "or to the CSV's folder for predict)",
     )
-    parser.add_argument("--fast", action="store_true", help="shorthand for --runtime torch (BatchNorm folded)")
-    parser.add_argument("--bf16", action="store_true", help="shorthand for --runtime torch --precision bf16")
     parser.add_argument("--device", default="auto", help="auto (default: cuda if available, else cpu), cpu, cuda[:N]")
 
 
-def inference_model(args, data_root=None) -> dict:
-    """The model options of evaluate / predict as c2f.evaluate.load_predictor's keywords."""
-    names = ("runtime", "precision", "calibration", "fast", "bf16", "device")
-    return inference_options(**{name: getattr(args, name) for name in names}, data_root=data_root)
+def predictor_options(args, data_root=None) -> dict:
+    """The keywords of :meth:`c2f.predictor.Predictor.from_checkpoint` from
+    :func:`add_inference_options`' options; ``--calibration``'s image paths are relative to
+    ``data_root`` (default: the CSV's folder)."""
+    calibration = None
+    if args.calibration is not None:
+        calibration = (data_root or args.calibration.parent, args.calibration)
+    return {"runtime": args.runtime, "precision": args.precision, "calibration": calibration, "device": args.device}
 
 
 def add_outlier_option(parser) -> None:

@@ -5,8 +5,8 @@
 sequences held out), with the same seeds and the same recipe (``c2f/presets/bench.json``):
 
 - image retrieval, the pose of the nearest training image and the k = 3 interpolation
-  (:class:`c2f.baselines.ImageRetrieval`; no training);
-- a PoseNet-style APR per scene (:class:`c2f.baselines.PoseNetAPR`), each trained on its scene
+  (:class:`c2f.study.baselines.ImageRetrieval`; no training);
+- a PoseNet-style APR per scene (:class:`c2f.study.baselines.PoseNetAPR`), each trained on its scene
   for the same epochs, so all of them together see as many images as one multi-scene model;
   it is *told* the scene (scene accuracy 1 by construction);
 - MS-Transformer (Kx = Kq = 0), and c2f-MS-Transformer trained from scratch ("w/o init", the
@@ -20,12 +20,12 @@ sequences held out), with the same seeds and the same recipe (``c2f/presets/benc
 Every c2f row is evaluated under both protocols (:data:`c2f.evaluate.PROTOCOLS`): ``ours``
 (image only) and ``authors`` (the authors' test code: the true scene's centroids and the true
 pose's cluster), which is how the paper's c2f rows were measured. Each run keeps its per-image
-errors, so that :mod:`c2f.claims` can pair methods image by image.
+errors, so that :mod:`c2f.study.claims` can pair methods image by image.
 
 Seeds: the rows that the paper's main claims compare (``ALL_SEEDS``) run on every seed; the
 ablation rows K = 1, 2, 8, the per-scene APRs and retrieval run on the first seed only. Each
 row records its training cost, its own and with the run it started from. Transformer runs are
-cached (``c2f.train.ensure_trained``); finished rows can be kept in a folder (``rows_dir``).
+cached (``c2f.study.cache.ensure_trained``); finished rows can be kept in a folder (``rows_dir``).
 
 ``quick=True``: every row on the ``tiny`` scenes, a few steps: for tests, not conclusions.
 """
@@ -40,9 +40,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from c2f.baselines import ImageRetrieval, PoseNetAPR, train_apr
-from c2f.bench import machine_info
-from c2f.claims import claims_table, format_claims, scaling_check
 from c2f.config import apply_overrides, load_preset
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
@@ -51,10 +48,14 @@ from c2f.errors import C2FError
 from c2f.evaluate import RECALL_THRESHOLDS, evaluate_model, pose_metrics, predict_dataset, recall_name
 from c2f.files import write_json
 from c2f.predictor import Predictor
-from c2f.train import cached_run, ensure_trained, read_metrics
+from c2f.study.baselines import ImageRetrieval, PoseNetAPR, train_apr
+from c2f.study.bench import machine_info
+from c2f.study.cache import cached_run, ensure_trained
+from c2f.study.claims import claims_table, scaling_check
+from c2f.train import read_metrics
 
 #: The committed full study (seeds 0, 1, 2), which notebook 07 and the README read.
-COMMITTED_RESULTS = Path(__file__).resolve().parents[1] / "data" / "results" / "accuracy_bench.json"
+COMMITTED_RESULTS = Path(__file__).resolve().parents[2] / "data" / "results" / "accuracy_bench.json"
 CLUSTER_COUNTS = (1, 2, 4, 8)
 MAIN_CLUSTERS = 4  # the bench preset's K, the paper's choice for Cambridge (Table X's bold row)
 RETRIEVAL_K = 3
@@ -492,98 +493,6 @@ def summarise(method_runs: list[dict], scene_names, protocol: str = "ours") -> d
         if all("authors" in run for run in method_runs):
             summary["authors"] = summarise(method_runs, scene_names, protocol="authors")
     return summary
-
-
-def _cell(statistics: dict, spread: bool) -> str:
-    position, orientation = statistics["median_position_m"], statistics["median_orientation_deg"]
-    if spread:
-        return f"{position['std']:.2f}/{orientation['std']:.1f}"
-    return f"{position['mean']:.2f}/{orientation['mean']:.1f}"
-
-
-def _table_lines(study: dict, methods, width: int, column: int, spread: bool, protocol: str = "ours") -> list[str]:
-    scenes = study["scene_names"]
-    lines = []
-    for method in methods:
-        values = study["summary"][method]
-        values = values if protocol == "ours" else values[protocol]
-        line = f"{study['labels'][method]:<{width}}" + "".join(
-            f"{_cell(values['scenes'][name], spread):>{column}}" for name in scenes
-        )
-        line += f"{_cell(values['average'], spread):>{column}}"
-        accuracy = values["average"]["scene_accuracy"]["std" if spread else "mean"]
-        cost = study["summary"][method]
-        line += f"{accuracy:>10.3f}{values['seeds']:>6}"
-        if protocol == "ours" and not spread:
-            line += f"{cost['total_train_s']['mean']:>9.0f}" + (
-                f"{cost['total_steps']['mean']:>8.0f}" if "total_steps" in cost else f"{'-':>8}"
-            )
-        lines.append(line)
-    return lines
-
-
-def format_accuracy(study: dict) -> str:
-    """The paper-style tables (median m / ° per scene, average over scenes; mean over the seeds
-    each row ran), their spread over seeds, the c2f rows under the authors' protocol, recall,
-    and the claims table."""
-    scenes, summary = study["scene_names"], study["summary"]
-    width = max(len(label) for label in study["labels"].values()) + 2
-    column = max(13, max(len(name) for name in scenes) + 2)
-    header = (
-        f"{'method':<{width}}"
-        + "".join(f"{name:>{column}}" for name in scenes)
-        + f"{'average':>{column}}"
-        + f"{'scene acc':>10}{'seeds':>6}"
-    )
-    seeds = study["seeds"]
-    lines = [
-        f"median position m / orientation ° on held-out sequences ({study['preset']} scenes, protocol 'ours', "
-        f"seeds {', '.join(map(str, seeds))}: each row's mean over the seeds it ran"
-        f"{'; quick run: not for conclusions' if study['quick'] else ''})",
-        header + f"{'train s':>9}{'steps':>8}",
-        *_table_lines(study, study["methods"], width, column, spread=False),
-    ]
-    several = [m for m in study["methods"] if summary[m]["seeds"] > 1]
-    if several:
-        lines += ["", "spread over seeds (sample standard deviation, m / °)", header]
-        lines += _table_lines(study, several, width, column, spread=True)
-    c2f_rows = [m for m in study["methods"] if "authors" in summary[m]]
-    if c2f_rows:
-        lines += [
-            "",
-            "c2f rows under the authors' protocol (true scene's centroids, true pose's cluster: how the "
-            "paper's c2f rows were measured)",
-            header,
-            *_table_lines(study, c2f_rows, width, column, spread=False, protocol="authors"),
-        ]
-        for method in c2f_rows:
-            ours, authors = summary[method]["average"], summary[method]["authors"]["average"]
-            gap = [authors[key]["mean"] - ours[key]["mean"] for key in ("median_position_m", "median_orientation_deg")]
-            lines.append(f"  {study['labels'][method]}: authors − ours {gap[0]:+.2f} m / {gap[1]:+.1f}°")
-    lines += ["", "recall over all test images (share within both thresholds), protocol 'ours'"]
-    names = [recall_name(m, d) for m, d in RECALL_THRESHOLDS]
-    titles = [f"{f'{m * 100:g}cm' if m < 1 else f'{m:g}m'}/{d:g}°" for m, d in RECALL_THRESHOLDS]
-    lines.append(f"{'method':<{width}}" + "".join(f"{title:>11}" for title in titles))
-    for method in study["methods"]:
-        overall = summary[method]["overall"]
-        lines.append(f"{study['labels'][method]:<{width}}" + "".join(f"{overall[n]['mean']:>11.3f}" for n in names))
-    lines += [
-        "* told the scene of each test image (one model per scene), so its scene accuracy is 1 by construction",
-        "train s / steps: the row's whole training cost, including the MS-Transformer it started from "
-        f"(init rows: + {' '.join(study['fine_tune'])}); Transformers' seconds from each run's log, also "
-        "when the run came from the cache; PoseNet: training and evaluation of all scenes; retrieval: "
-        "describing and searching",
-    ]
-    cached = sum(run["cached"] for method in study["methods"] for run in study["runs"][method] if "steps" in run)
-    lines.append(
-        f"study wall time {study['wall_s'] / 60:.1f} min on {study['machine']['threads']} thread(s)"
-        + (
-            f"; {cached} Transformer run(s) came from the cache (their training time is not in the wall time)"
-            if cached
-            else ""
-        )
-    )
-    return "\n".join(lines) + "\n\n" + format_claims(study["claims"])
 
 
 def run_accuracy(

@@ -1,17 +1,17 @@
 """The paper's claims, each tested on the accuracy study's runs with intervals and a verdict.
 
 One row per claim that the paper makes (and one budget control of ours, marked as such). Each
-row carries the paper's evidence, taken from :mod:`c2f.paper` with its table named, and ours:
+row carries the paper's evidence, taken from :mod:`c2f.study.paper` with its table named, and ours:
 the paired difference a − b of a statistic (the average over scenes of the per-scene median
 error, or of the scene accuracy) between two rows of the study, on the seeds both ran and the
-same test images, with two 95 % intervals (:mod:`c2f.intervals`):
+same test images, with two 95 % intervals (:mod:`c2f.study.intervals`):
 
 * over seeds, a Student-t interval of the per-seed differences (only where both rows ran two or
   more seeds: with one seed there is no estimate of training randomness at all);
 * over test images, a paired bootstrap stratified by scene (the same draw for both rows and for
   every seed).
 
-The verdict (:func:`c2f.intervals.combined_verdict`) is "holds" only when every interval lies on
+The verdict (:func:`c2f.study.intervals.combined_verdict`) is "holds" only when every interval lies on
 the side the paper says. c2f rows are compared under both protocols: ``authors`` is how the
 paper's c2f numbers were measured, ``ours`` is what a query without ground truth gets (for
 MS-Transformer, K = 0, the two are the same).
@@ -33,9 +33,9 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 import torch
 
-from c2f import paper
-from c2f.bench import model_size
-from c2f.intervals import (
+from c2f.model import C2FMSTransformer, model_size
+from c2f.study import paper
+from c2f.study.intervals import (
     Interval,
     average_of_scene_means,
     average_of_scene_medians,
@@ -43,7 +43,6 @@ from c2f.intervals import (
     paired_bootstrap_interval,
     t_interval,
 )
-from c2f.model import C2FMSTransformer
 
 OUTDOOR_EXTENT_M = 20.0
 SCENE_ACCURACY_BAR = 0.95  # what "near perfect" is taken to mean here (the paper reports 98.9 %)
@@ -94,7 +93,7 @@ class Claim:
 
 
 def claims(main_clusters: int) -> tuple[Claim, ...]:
-    """The claims, their evidence read from :mod:`c2f.paper`; ``main_clusters``: the study's K of
+    """The claims, their evidence read from :mod:`c2f.study.paper`; ``main_clusters``: the study's K of
     its "w/o init" and initialised rows."""
     return (*_main_claims(main_clusters), *_ablation_claims(main_clusters), _scene_claim())
 

@@ -1,4 +1,4 @@
-"""Runtime × precision benchmark: every deployment path of :mod:`c2f.runtime` side by side.
+"""Runtime × precision benchmark: every deployment path of :mod:`c2f.deploy.runtime` side by side.
 
 Each row times one runtime and precision on the paper's model (random weights: timing does not
 depend on them) at batch 1, and sets the time beside the two FLOP floors: the forward pass's FLOPs
@@ -19,20 +19,19 @@ import time
 
 import torch
 
-from c2f.bench import (
+from c2f.data.dataset import PoseDataset
+from c2f.deploy.runtime import PRECISIONS, RUNTIMES, calibration_images, compile_model
+from c2f.engine.devices import bf16_supported
+from c2f.errors import C2FError
+from c2f.predictor import Predictor
+from c2f.study.bench import (
     forward_flops,
     machine_info,
     matmul_rate,
     output_difference,
     paper_model,
 )
-from c2f.data.dataset import PoseDataset
-from c2f.errors import C2FError
-from c2f.evaluate import calibration_set
-from c2f.inference import bf16_supported
-from c2f.predictor import Predictor
-from c2f.runtime import PRECISIONS, RUNTIMES, calibration_images, compile_model
-from c2f.train import cached_run, ensure_trained
+from c2f.study.cache import cached_run, ensure_trained
 
 # The issue's bar for a reduced-precision path: median change and share of flipped selections.
 POSE_TARGET = {"median_position_m": 0.01, "median_orientation_deg": 0.5, "selection_change_share": 0.02}
@@ -67,7 +66,7 @@ def reference_set(preset: str = "tiny", count: int = 64, log=None):
         resize=predictor.transform.resize,
         crop=predictor.transform.crop,
     )
-    calibration = calibration_set(predictor, data, data / "train.csv")
+    calibration = predictor.calibration_images(data, data / "train.csv")
     return predictor.model.eval(), calibration_images(test_set, count), calibration
 
 

@@ -15,7 +15,8 @@ from c2f.config import apply_overrides, load_preset
 from c2f.data.labels import read_labels
 from c2f.data.synthetic import ensure_rendered
 from c2f.errors import C2FError
-from c2f.evaluate import evaluate_checkpoint, format_report
+from c2f.evaluate import evaluate_predictor, format_report
+from c2f.predictor import Predictor
 from c2f.train import read_metrics, train
 from c2f.viz import error_cdf_figure, loss_curves_figure, trajectories_figure
 
@@ -34,7 +35,9 @@ def run_demo(out_dir="runs/demo", overrides: list[str] | None = None, seed: int 
     checkpoint = train(config, data, data / "train.csv", out_dir, log=log)
     log("3/3 evaluating on the held-out sequences (the model picks the scene itself)")
     report_path = out_dir / "report.json"
-    report = evaluate_checkpoint(checkpoint, data, data / "test.csv", report_path, progress=config.progress)
+    report = evaluate_predictor(
+        Predictor.from_checkpoint(checkpoint), data, data / "test.csv", report_path, progress=config.progress
+    )
     log(format_report(report))
     figures = write_figures(out_dir, report_path, read_metrics(out_dir))
     report["wall_time_s"] = time.perf_counter() - started

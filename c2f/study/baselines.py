@@ -35,10 +35,10 @@ from torch import nn
 from c2f.backbone import build_backbone, build_classifier
 from c2f.config import TrainConfig
 from c2f.data.sampling import EpochSampler, SeededItems
+from c2f.engine.optim import freeze, frozen_modules_to_eval, make_optimizer, make_scheduler
 from c2f.geometry import align_hemisphere
 from c2f.loss import C2FLoss
 from c2f.model import POSITION_ENDPOINT, RegressionHead
-from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer, make_scheduler
 
 
 class PoseNetAPR(nn.Module):

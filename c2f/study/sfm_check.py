@@ -1,7 +1,7 @@
 """The Structure-from-Motion check of the renderer (``python -m c2f bench sfm --preset bench``).
 
 Our synthetic scenes stand in for 7-Scenes and Cambridge, so their poses and pixels must agree
-the way a real camera's do. COLMAP (:func:`c2f.reconstruct.reconstruct`) poses each scene's
+the way a real camera's do. COLMAP (:func:`c2f.data.reconstruct.reconstruct`) poses each scene's
 frames from the pixels alone, knowing only the intrinsics; a similarity (scale, rotation,
 translation) aligns its camera centres to our ground truth, and the check asks for
 
@@ -13,7 +13,7 @@ A renderer whose images did not follow its poses (a wrong focal length, a flippe
 texture sliding over a face) fails the second; one whose surfaces give SIFT nothing to hold on
 to fails the first, as ours did before its surfaces got :func:`~c2f.data.synthetic.textures.
 surface_detail`. Each scene: its frames of every sequence, exhaustive matching (the sequences
-of a scene meet only across walks), the known camera and :data:`~c2f.reconstruct.
+of a scene meet only across walks), the known camera and :data:`~c2f.data.reconstruct.
 SMALL_IMAGE_MIN_INLIERS`.
 """
 
@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from c2f.data.colmap import prepare_colmap, similarity_align
+from c2f.data.reconstruct import SMALL_IMAGE_MIN_INLIERS, parse_camera, reconstruct
 from c2f.data.sevenscenes import prepare_7scenes
 from c2f.data.synthetic import RENDERER_VERSION, ensure_rendered, resolve_settings, scene_name
 from c2f.errors import C2FError
 from c2f.geometry import orientation_error_deg
-from c2f.reconstruct import SMALL_IMAGE_MIN_INLIERS, parse_camera, reconstruct
 
 #: The share of a scene's frames that must register.
 MIN_REGISTERED = 0.8

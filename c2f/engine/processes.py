@@ -8,6 +8,7 @@ each is the identity, so single-process code never needs a process group.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
 import random
@@ -103,6 +104,33 @@ def all_gather_objects(value) -> list:
     gathered = [None] * _world()
     dist.all_gather_object(gathered, value)
     return gathered
+
+
+@contextlib.contextmanager
+def restored_global_flags():
+    """Run a block, then put back the process-wide switches a training run may turn: deterministic
+    algorithms, cuDNN's benchmark mode, TF32 on CUDA and ``CUBLAS_WORKSPACE_CONFIG``, so that a
+    notebook kernel or a test session goes on as it was before :func:`c2f.train.train`."""
+    saved = (
+        torch.are_deterministic_algorithms_enabled(),
+        torch.is_deterministic_algorithms_warn_only_enabled(),
+        torch.backends.cudnn.benchmark,
+        torch.backends.cuda.matmul.allow_tf32,
+        torch.backends.cudnn.allow_tf32,
+        os.environ.get("CUBLAS_WORKSPACE_CONFIG"),
+    )
+    try:
+        yield
+    finally:
+        deterministic, warn_only, benchmark, matmul_tf32, cudnn_tf32, workspace = saved
+        torch.use_deterministic_algorithms(deterministic, warn_only=warn_only)
+        torch.backends.cudnn.benchmark = benchmark
+        torch.backends.cuda.matmul.allow_tf32 = matmul_tf32
+        torch.backends.cudnn.allow_tf32 = cudnn_tf32
+        if workspace is None:
+            os.environ.pop("CUBLAS_WORKSPACE_CONFIG", None)
+        else:
+            os.environ["CUBLAS_WORKSPACE_CONFIG"] = workspace
 
 
 def seed_everything(seed: int, deterministic: bool) -> None:

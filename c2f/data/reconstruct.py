@@ -16,11 +16,9 @@ OUT_DIR --images IMAGES_DIR``). Its positions are in model units until given a s
   it all images share one SIMPLE_RADIAL camera (focal length and distortion refined).
 * **Small images.** COLMAP's mapper wants 100 inlier matches for its first image pair and 30
   to register each further image, thresholds made for images with thousands of SIFT features.
-  The ``tiny`` renders (128×96) give about 200 per image (about 100 before renderer 4). On
-  renderer 3's tiny scenes, with ``min_inliers=(30, 15)`` (:data:`SMALL_IMAGE_MIN_INLIERS`), the
-  known camera and exhaustive matching, 77 % of office_a's frames registered instead of 58 %,
-  76 % of courtyard_b's instead of 59 %, 42 % of hall_d's instead of 31 % (and the defaults'
-  hall_d model was wrong: orientations 23° off); renderer 4's: ``data/README.md``.
+  The ``tiny`` renders (128×96) give about 200 per image; on them use ``min_inliers=(30, 15)``
+  (:data:`SMALL_IMAGE_MIN_INLIERS`) with the known camera and exhaustive matching (what it
+  registers: ``data/README.md``, made by ``python -m c2f bench sfm``).
   Lower thresholds admit more wrong registrations on larger images: keep COLMAP's there.
 * **Files in ``out_dir``.** ``database.db`` (features and matches), the model (``cameras.bin``,
   ``images.bin``, ``points3D.bin``, ``rigs.bin``, ``frames.bin``) and ``reconstruct.json``, the
@@ -39,15 +37,18 @@ import json
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import pycolmap
 
 from c2f.data.colmap import image_files
 from c2f.data.labels import parse_finite
-from c2f.errors import C2FError
+from c2f.errors import C2FError, require
 from c2f.files import write_json
+
+if TYPE_CHECKING:  # for annotations only: pycolmap (the sfm extra) is imported where it is used
+    import pycolmap
 
 MATCHERS = ("sequential", "exhaustive")
 STAGES = {"features": "feature extraction", "matching": "matching", "mapping": "mapping"}
@@ -84,6 +85,7 @@ def parse_camera(text: str) -> tuple[float, float, float, float]:
 
 
 def _reader_options(camera) -> pycolmap.ImageReaderOptions:
+    pycolmap = require("pycolmap", "COLMAP")
     options = pycolmap.ImageReaderOptions()
     if camera is None:
         options.camera_model = "SIMPLE_RADIAL"
@@ -97,6 +99,7 @@ def _reader_options(camera) -> pycolmap.ImageReaderOptions:
 
 
 def _mapping_options(camera, seed: int, num_threads: int, min_inliers) -> pycolmap.IncrementalPipelineOptions:
+    pycolmap = require("pycolmap", "COLMAP")
     options = pycolmap.IncrementalPipelineOptions()
     options.num_threads = num_threads
     options.random_seed = seed
@@ -129,6 +132,7 @@ def _stage(name: str, images_dir: Path, seconds: dict, step):
 
 
 def _extract(database: Path, images_dir: Path, names, camera, num_threads: int) -> dict:
+    pycolmap = require("pycolmap", "COLMAP")
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = num_threads
     extraction.use_gpu = False
@@ -146,6 +150,7 @@ def _extract(database: Path, images_dir: Path, names, camera, num_threads: int) 
 
 
 def _match(database: Path, matcher: str, num_threads: int) -> dict:
+    pycolmap = require("pycolmap", "COLMAP")
     options = pycolmap.FeatureMatchingOptions()
     options.num_threads = num_threads
     options.use_gpu = False
@@ -159,6 +164,7 @@ def _match(database: Path, matcher: str, num_threads: int) -> dict:
 
 def _map(database: Path, images_dir: Path, out_dir: Path, camera, seed: int, num_threads: int, min_inliers) -> list:
     """Every model of incremental mapping, largest (most registered images) first."""
+    pycolmap = require("pycolmap", "COLMAP")
     with tempfile.TemporaryDirectory(prefix=".mapping-", dir=out_dir) as scratch:
         options = _mapping_options(camera, seed, num_threads, min_inliers)
         models = pycolmap.incremental_mapping(database, images_dir, scratch, options=options)
@@ -201,6 +207,7 @@ def reconstruct(
 
     A missing or empty images folder, a bad option and a run that builds no model at all are
     errors (:class:`C2FError`)."""
+    pycolmap = require("pycolmap", "COLMAP")
     images_dir, out_dir = Path(images_dir), Path(out_dir)
     names = _check_inputs(images_dir, pattern, matcher, camera, min_inliers)
     say = log if progress and log is not None else (lambda *_: None)

@@ -20,7 +20,7 @@ operators, and its own int8 tools would be a second quantiser beside NNCF; OpenV
 without native bf16 (AVX512-BF16 or AMX) silently runs f32 under a bf16 hint, so asking for it
 there is an error rather than a mislabelled timing.
 
-OpenVINO reads *our ONNX export* (:func:`c2f.export.export_onnx`) rather than converting the
+OpenVINO reads *our ONNX export* (:func:`c2f.deploy.export.export_onnx`) rather than converting the
 PyTorch model itself (``openvino.convert_model``): one graph serves both runtimes, the arg-max
 scene and cluster selection is already inside it, and its outputs are checked against PyTorch in
 one place. Its precision is always set explicitly: on CPUs with native bf16 OpenVINO would
@@ -49,12 +49,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from c2f.errors import C2FError
-from c2f.export import _require, export_onnx
-from c2f.inference import bf16_supported, prepare_for_inference
+from c2f.deploy import PRECISIONS, RUNTIMES
+from c2f.deploy.export import export_onnx
+from c2f.deploy.inference import prepare_for_inference
+from c2f.engine.devices import bf16_supported
+from c2f.errors import C2FError, require
 
-RUNTIMES = ("torch", "onnxruntime", "openvino")
-PRECISIONS = ("fp32", "bf16", "int8")
 # Why a runtime does not offer a precision (checked before anything is built).
 NOT_OFFERED = {
     ("torch", "int8"): "PyTorch's eager int8 (torch.ao.quantization) is deprecated and has no CPU kernels "
@@ -85,27 +85,22 @@ class CompiledModel:
     """A model compiled for one runtime and precision (build it with :func:`compile_model`).
 
     Call it on a float32 (B, 3, H, W) tensor or array (H = W = ``image_size``); it returns a dict
-    of CPU tensors (module docstring). ``config`` and the centroids are the source model's, so
-    evaluation code that reads them works unchanged. The exported graphs take the image alone;
-    only the torch runtime also takes the model's ground-truth arguments (the authors' protocol).
+    of CPU tensors (module docstring). It is a runner, not a model: the model's settings and
+    centroids stay with the model it was compiled from (:class:`c2f.predictor.Predictor` keeps
+    both). ``device``: where it computes (the CPU, except the torch runtime of a model on a GPU).
+    The exported graphs take the image alone; only the torch runtime also takes the model's
+    ground-truth arguments (the authors' protocol).
     """
 
-    device = torch.device("cpu")
-
-    def __init__(self, run, runtime: str, precision: str, image_size: int, threads, source, graph=None):
+    def __init__(self, run, runtime: str, precision: str, image_size: int, threads, graph=None, device="cpu"):
         self._run = run
         self._temporary = None  # the temporary folder holding ``graph``, kept as long as this lives
         self.runtime, self.precision, self.image_size, self.threads = runtime, precision, image_size, threads
-        self.config = source.config
-        self.position_centroids = source.position_centroids
-        self.orientation_centroids = source.orientation_centroids
+        self.device = torch.device(device)
         self.graph = graph  # the ONNX file the runtime read (None for torch)
 
     def __repr__(self) -> str:
         return f"CompiledModel(runtime={self.runtime!r}, precision={self.precision!r}, image_size={self.image_size})"
-
-    def eval(self):
-        return self
 
     def __call__(self, images, **ground_truth) -> dict:
         given = {name: value for name, value in ground_truth.items() if value is not None}
@@ -116,14 +111,23 @@ class CompiledModel:
             )
         if isinstance(images, np.ndarray):
             images = torch.from_numpy(images)
-        images = images.detach().to("cpu", torch.float32).contiguous()
-        if images.ndim != 4 or images.shape[1] != 3 or tuple(images.shape[2:]) != (self.image_size,) * 2:
+        images = images.detach().to(self.device, torch.float32).contiguous()
+        # an exported graph is traced at one side; the torch runtime takes any (as the model)
+        side_fixed = self.runtime != "torch"
+        if (
+            images.ndim != 4
+            or images.shape[1] != 3
+            or (side_fixed and tuple(images.shape[2:]) != (self.image_size,) * 2)
+        ):
             raise C2FError(
                 f"expected images of shape (B, 3, {self.image_size}, {self.image_size}) for this compiled "
                 f"model, got {tuple(images.shape)} (compile again with image_size= for another side)"
             )
         outputs = self._run(images, **given) if given else self._run(images)
-        outputs = {name: torch.as_tensor(np.asarray(value)) for name, value in outputs.items()}
+        outputs = {
+            name: value.cpu() if torch.is_tensor(value) else torch.as_tensor(np.asarray(value))
+            for name, value in outputs.items()
+        }
         for branch in ("position", "orientation"):
             log_probs = outputs.get(f"{branch}_cluster_log_probs")
             if log_probs is not None and f"{branch}_cluster" not in outputs:
@@ -166,7 +170,7 @@ def compile_model(
     """
     check_combination(runtime, precision)
     if precision == "int8" and calibration is None:
-        raise C2FError("int8 needs calibration images (training images, e.g. c2f.runtime.calibration_images)")
+        raise C2FError("int8 needs calibration images (training images, e.g. c2f.deploy.runtime.calibration_images)")
     model = model.eval()
     if runtime == "torch":
         return _compile_torch(model, precision, threads, image_size)
@@ -202,11 +206,11 @@ def _compile_torch(model, precision, threads, image_size) -> CompiledModel:
             if name in outputs and outputs[name].numel()
         }
 
-    return CompiledModel(run, "torch", precision, image_size, threads, model)
+    return CompiledModel(run, "torch", precision, image_size, threads, device=next(model.parameters()).device)
 
 
 def _compile_onnxruntime(onnx_path, model, threads, image_size) -> CompiledModel:
-    onnxruntime = _require("onnxruntime", "the onnxruntime runtime")
+    onnxruntime = require("onnxruntime", "the onnxruntime runtime")
     options = onnxruntime.SessionOptions()
     options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
     if threads:
@@ -219,11 +223,11 @@ def _compile_onnxruntime(onnx_path, model, threads, image_size) -> CompiledModel
     def run(images):
         return dict(zip(names, session.run(names, {input_name: images.numpy()}), strict=True))
 
-    return CompiledModel(run, "onnxruntime", "fp32", image_size, threads, model, graph=onnx_path)
+    return CompiledModel(run, "onnxruntime", "fp32", image_size, threads, graph=onnx_path)
 
 
 def _compile_openvino(onnx_path, model, precision, threads, image_size, calibration) -> CompiledModel:
-    openvino = _require("openvino", "the openvino runtime")
+    openvino = require("openvino", "the openvino runtime")
     core = openvino.Core()
     graph = core.read_model(str(onnx_path))
     if precision == "int8":
@@ -243,12 +247,12 @@ def _compile_openvino(onnx_path, model, precision, threads, image_size, calibrat
         results = request.infer({0: images.numpy()})
         return {name: np.array(results[output]) for name, output in zip(names, compiled.outputs, strict=True)}
 
-    return CompiledModel(run, "openvino", precision, image_size, threads, model, graph=onnx_path)
+    return CompiledModel(run, "openvino", precision, image_size, threads, graph=onnx_path)
 
 
 def quantize_int8(graph, calibration):
     """NNCF post-training int8 of an OpenVINO model's Transformers (module docstring)."""
-    nncf = _require("nncf", "int8 quantisation")
+    nncf = require("nncf", "int8 quantisation")
     images = np.ascontiguousarray(np.asarray(calibration, dtype=np.float32))
     if images.ndim != 4 or len(images) == 0:
         raise C2FError(f"calibration images must be a non-empty (N, 3, H, W) array, got shape {images.shape}")
@@ -278,7 +282,7 @@ def export_openvino(onnx_path, out_dir, calibration=None) -> Path:
     ``out_dir``; with ``calibration`` images, the NNCF int8 model (heads float). Weights are kept
     fp32 (no fp16 compression); bf16 is a compile-time hint of OpenVINO, not a property of the IR.
     Returns the ``.xml`` path."""
-    openvino = _require("openvino", "OpenVINO export")
+    openvino = require("openvino", "OpenVINO export")
     graph = openvino.Core().read_model(str(onnx_path))
     if calibration is not None:
         graph = quantize_int8(graph, calibration)

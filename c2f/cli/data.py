@@ -1,6 +1,6 @@
 """``python -m c2f`` commands for data: synth, prepare (7-Scenes, Cambridge, COLMAP), reconstruct,
 cluster and inspect. Each subcommand's arguments are declared by one ``_add_NAME`` function,
-next to the ``_NAME`` function that runs it; :data:`DATA_COMMANDS` lists them for :mod:`c2f.cli`.
+next to the ``_NAME`` function that runs it; :data:`DATA_COMMANDS` lists them for :mod:`c2f.cli.main`.
 """
 
 from __future__ import annotations
@@ -9,15 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from c2f.cli_options import add_outlier_option, int_in, labels_from_args, non_negative_int, positive_int
+from c2f.cli.options import add_outlier_option, int_in, labels_from_args, non_negative_int, positive_int
 from c2f.clustering import fit_centroids, quantisation_error
 from c2f.data.cambridge import prepare_cambridge
 from c2f.data.colmap import colmap_scene_specs, prepare_colmap_scenes
 from c2f.data.labels import describe_outliers, find_pose_outliers, format_scene_summary, read_labels, write_labels
+from c2f.data.reconstruct import MATCHERS, extract_frames, parse_camera, reconstruct
 from c2f.data.sevenscenes import prepare_7scenes
 from c2f.data.synthetic import render_dataset
 from c2f.errors import C2FError
-from c2f.reconstruct import MATCHERS, extract_frames, parse_camera, reconstruct
 
 
 def _add_synth(commands) -> None:
@@ -178,7 +178,7 @@ def _add_frames(commands) -> None:
     parser = commands.add_parser(
         "frames",
         help="every N-th frame of a video as numbered PNGs (a walk of your own scene, for reconstruct)",
-        description="Writes frame-000000.png, frame-000001.png, ... into --out (c2f.reconstruct.extract_frames).",
+        description="Writes frame-000000.png, frame-000001.png, ... into --out (c2f.data.reconstruct.extract_frames).",
     )
     parser.add_argument("video", type=Path, help="the video file (any format OpenCV reads)")
     parser.add_argument("--out", required=True, type=Path, help="an empty folder for the frames (one walk)")
@@ -199,7 +199,7 @@ def _add_reconstruct(commands) -> None:
         "reconstruct",
         help="Structure-from-Motion of your own images with COLMAP (CPU) -> a model for prepare colmap",
         description="SIFT features, matching and COLMAP's incremental mapper on a folder of images; the largest "
-        "model is written to --out (binary), with database.db and reconstruct.json (c2f.reconstruct).",
+        "model is written to --out (binary), with database.db and reconstruct.json (c2f.data.reconstruct).",
     )
     parser.add_argument("images", type=Path, help="folder of the images (sub-folders included)")
     parser.add_argument("--out", required=True, type=Path, help="folder for the model, database.db, reconstruct.json")

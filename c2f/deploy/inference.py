@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-from pathlib import Path
 
 import torch
 from torch import nn
@@ -58,22 +57,6 @@ class PreparedModel(nn.Module):
         self.channels_last = channels_last
         self.backbone_dtype = backbone_dtype
         self.eval()
-
-    @property
-    def config(self):
-        return self.model.config
-
-    @property
-    def position_centroids(self):
-        return self.model.position_centroids
-
-    @property
-    def orientation_centroids(self):
-        return self.model.orientation_centroids
-
-    @property
-    def clustering(self):
-        return self.model.clustering
 
     def train(self, mode: bool = True):
         if mode:
@@ -112,27 +95,6 @@ def _autocast(device, dtype):
     return contextlib.nullcontext() if dtype is None else torch.autocast(device.type, dtype=dtype)
 
 
-def bf16_supported(device="cpu") -> bool:
-    """Whether ``device`` has native bfloat16 matrix arithmetic (so bf16 autocast can pay off).
-
-    On a CPU that means AVX512-BF16 or AMX-BF16 instructions: without them oneDNN emulates bf16
-    through fp32 and autocast only adds conversions. On CUDA, ``torch.cuda.is_bf16_supported``.
-    """
-    device = torch.device(device)
-    if device.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    if device.type != "cpu":
-        return False
-    capability = torch.backends.cpu.get_cpu_capability()
-    if "AMX" in capability.upper():
-        return True
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
-
-
 def fold_batch_norm(conv: nn.Conv2d, batch_norm: nn.BatchNorm2d) -> None:
     """Fold eval-mode ``batch_norm`` into ``conv`` in place (``conv`` gains a bias)."""
     with torch.no_grad():
@@ -167,7 +129,7 @@ def prepare_for_inference(
 
     ``dtype``: torch.float32 (the same results up to rounding) or torch.bfloat16 (faster where
     the device has bf16 matrix units, see :func:`bf16_supported`; the pose moves by what
-    ``c2f.bench.pose_difference`` reports). ``backbone_dtype``: None (fp32) or torch.bfloat16,
+    ``c2f.study.bench.pose_difference`` reports). ``backbone_dtype``: None (fp32) or torch.bfloat16,
     only together with ``dtype`` bf16. On a CPU a bf16 backbone is no faster (its depthwise
     convolutions are memory-bound) and moves the pose more, so it is off by default; on GPUs it
     pays.

@@ -27,14 +27,10 @@ from c2f.config import RUNTIME_FIELDS, TrainConfig
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import describe_dropped, read_labels
 from c2f.data.sampling import EpochSampler, SeededItems
-from c2f.errors import C2FError
-from c2f.files import write_json
-from c2f.inference import bf16_supported
-from c2f.initialise import initialise_from, read_init_checkpoint, starting_point_note
-from c2f.loss import C2FLoss
-from c2f.model import C2FMSTransformer, model_from_checkpoint
-from c2f.optim import freeze, make_optimizer, make_scheduler
-from c2f.processes import (
+from c2f.engine.devices import bf16_supported
+from c2f.engine.initialise import initialise_from, read_init_checkpoint, starting_point_note
+from c2f.engine.optim import freeze, make_optimizer, make_scheduler
+from c2f.engine.processes import (
     broadcast_from_rank0,
     distributed,
     init_distributed,
@@ -42,6 +38,10 @@ from c2f.processes import (
     seed_process,
     set_rng_state,
 )
+from c2f.errors import C2FError
+from c2f.files import write_json
+from c2f.loss import C2FLoss
+from c2f.model import C2FMSTransformer, model_from_checkpoint
 
 
 class TrainingModule(nn.Module):
@@ -118,16 +118,14 @@ def start_run(config: TrainConfig, data_root, labels_path, out_dir, resume: bool
     device = init_distributed(world_size, local_rank, config.dist_timeout_s)
     log = log if rank == 0 and log is not None else (lambda *_: None)
     out_dir = Path(out_dir)
-    checkpoint = _read_on_rank0(rank, device, _checkpoint_to_resume, out_dir / "last.pt", resume)
+    # what the run starts from, read once on rank 0 and broadcast once: its checkpoint or init_from
+    checkpoint, init = _read_on_rank0(rank, device, _starting_point, config, labels_path, out_dir / "last.pt", resume)
     if checkpoint is not None:
         config = _resumed_config(config, checkpoint, out_dir / "last.pt", log)
         _check_global_batch(config, world_size)
     seed_everything(config.seed, config.deterministic)
     train_labels = _training_rows(config, labels_path, log)
     if checkpoint is None:
-        init = None
-        if config.init_from:
-            init = _read_on_rank0(rank, device, read_init_checkpoint, config.init_from, train_labels.scene_names)
         model, centroids = _fresh_model(config, train_labels, init, log)
     else:
         model, centroids = _resumed_model(checkpoint, train_labels, out_dir / "last.pt", labels_path)
@@ -260,6 +258,15 @@ def _precision(precision: str, device: torch.device, log) -> torch.dtype | None:
     if not bf16_supported(device):
         log(f"note: this {device.type} has no native bf16 arithmetic: bf16 training is emulated and slower than fp32")
     return torch.bfloat16
+
+
+def _starting_point(config: TrainConfig, labels_path, last: Path, resume: bool):
+    """``(checkpoint to resume or None, init_from weights or None)``: the files a run starts from."""
+    checkpoint = _checkpoint_to_resume(last, resume)
+    if checkpoint is not None or not config.init_from:
+        return checkpoint, None
+    scene_names = _training_rows(config, labels_path, log=lambda *_: None).scene_names
+    return None, read_init_checkpoint(config.init_from, scene_names)
 
 
 def _checkpoint_to_resume(last: Path, resume: bool) -> dict | None:

@@ -2,53 +2,37 @@
 
 A :class:`c2f.errors.C2FError` (bad path, bad file, bad option value) is printed as one line
 ``c2f: error: ...`` and the exit code is 2, without a traceback. Each subcommand's arguments
-are declared by one ``_add_NAME`` function, next to the ``_NAME`` function that runs it: the
-data commands in :mod:`c2f.cli_data`, the options several commands share in :mod:`c2f.cli_options`,
-the models' and benchmarks' commands here.
+are declared by one ``_add_NAME`` function: the data commands in :mod:`c2f.cli.data` (next to
+the functions that run them), the models' and benchmarks' commands here, run by the function of
+the same name in :mod:`c2f.cli.commands`. That module loads torch and the library, so it is
+imported only when such a command runs: parsing, and ``--help``, stay under a second.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import importlib
 import sys
 from pathlib import Path
 
-import torch
-
-from c2f import bench
-from c2f.bench_runtimes import QUICK_RUNTIMES, format_runtimes, reference_set, runtime_study
-from c2f.checkpoint import load_file
-from c2f.cli_data import DATA_COMMANDS
-from c2f.cli_options import (
+from c2f.cli.data import DATA_COMMANDS
+from c2f.cli.options import (
     add_inference_options,
     add_outlier_option,
     add_set_option,
-    inference_model,
     int_in,
-    labels_from_args,
     non_negative_int,
     positive_int,
 )
-from c2f.config import apply_overrides, load_preset
 from c2f.data.synthetic import SYNTH_PRESETS
-from c2f.demo import run_demo
+from c2f.deploy import PRECISIONS, RUNTIMES
 from c2f.errors import C2FError
-from c2f.evaluate import calibration_set, evaluate_checkpoint, format_report, predict_images
-from c2f.export import check_onnx, export_onnx
-from c2f.files import write_json
-from c2f.official import convert_official, official_state_dict
-from c2f.predictor import Predictor
-from c2f.runtime import PRECISIONS, RUNTIMES, export_openvino
-from c2f.sfm_check import format_sfm_check, sfm_check
-from c2f.study import format_accuracy, run_accuracy
-from c2f.train import train
 
 # export: the largest pose difference (m or quaternion units) onnxruntime may show against PyTorch
 EXPORT_TOLERANCE_M = 1e-3
 # export --image-size: from 16, the position branch's stride (sides of 2, 4 and 7 px gave graphs that disagree
 # with PyTorch), to 400, the positional tables' 50 cells at stride 8. --opset: 14 is the first with
-# scaled_dot_product_attention, 20 the last that torch.onnx's TorchScript exporter (c2f.export's) writes.
+# scaled_dot_product_attention, 20 the last that torch.onnx's TorchScript exporter (c2f.deploy.export's) writes.
 EXPORT_IMAGE_SIZES, EXPORT_OPSETS = (16, 400), (14, 20)
 
 
@@ -74,30 +58,7 @@ def _add_convert_official(commands) -> None:
     convert.add_argument("--kx", type=non_negative_int, help="position clusters (default: the checkpoint's)")
     convert.add_argument("--kq", type=non_negative_int, help="orientation clusters (default: the checkpoint's)")
     add_outlier_option(convert)
-    convert.set_defaults(run=_convert_official)
-
-
-def _convert_official(args) -> None:
-    weights = load_file(args.checkpoint, "checkpoint")  # read once, for the check and the conversion
-    config = official_state_dict(weights, source=args.checkpoint)[0]
-    labels = None
-    if args.labels:
-        kx = config.position_clusters if args.kx is None else args.kx
-        kq = config.orientation_clusters if args.kq is None else args.kq
-        if (kx, kq) != (config.position_clusters, config.orientation_clusters):
-            raise C2FError(
-                f"{args.checkpoint}: the checkpoint has Kx={config.position_clusters}, "
-                f"Kq={config.orientation_clusters}; --kx {kx} --kq {kq} do not fit it"
-            )
-        labels = labels_from_args(args)
-        if set(labels.split) - {"train"}:
-            print(f"note: only the 'train' rows of {args.labels} are used for the centroids")
-    elif args.kx is not None or args.kq is not None:
-        raise C2FError("--kx / --kq need --labels (the training labels the centroids are fitted on)")
-    out = convert_official(weights, args.out, labels=labels, source=args.checkpoint)
-    clusters = config.position_clusters or config.orientation_clusters
-    note = " (centroids: the authors' k-means recipe on the training rows)" if clusters else " (MS-Transformer)"
-    print(f"wrote {out}{note}")
+    convert.set_defaults(run="convert_official")
 
 
 def _add_train(commands) -> None:
@@ -123,17 +84,7 @@ def _add_train(commands) -> None:
     train_parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
     train_parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_outlier_option(train_parser)
-    train_parser.set_defaults(run=_train)
-
-
-def _train(args) -> None:
-    config = apply_overrides(load_preset(args.preset), args.set)
-    if args.no_progress:
-        config.progress = False
-    if args.drop_outliers:
-        config.drop_outliers = True
-    checkpoint = train(config, args.data, args.labels, args.out, val_labels_path=args.val, resume=args.resume)
-    print(f"checkpoint: {checkpoint}; metrics: {args.out / 'metrics.jsonl'}")
+    train_parser.set_defaults(run="train")
 
 
 def _add_evaluate(commands) -> None:
@@ -160,25 +111,7 @@ def _add_evaluate(commands) -> None:
     )
     add_inference_options(evaluate)
     add_outlier_option(evaluate)
-    evaluate.set_defaults(run=_evaluate)
-
-
-def _evaluate(args) -> None:
-    labels = labels_from_args(args) if args.drop_outliers else args.labels  # evaluate_checkpoint reads a path itself
-    report = evaluate_checkpoint(
-        args.checkpoint,
-        args.data,
-        labels,
-        args.out,
-        batch_size=args.batch_size,
-        split=args.split,
-        progress=not args.no_progress,
-        protocol=args.protocol,
-        **inference_model(args, args.data),
-    )
-    print(format_report(report))
-    if args.out:
-        print(f"report: {args.out}; per-image predictions: {args.out.with_suffix('.predictions.csv')}")
+    evaluate.set_defaults(run="evaluate")
 
 
 def _add_predict(commands) -> None:
@@ -190,12 +123,7 @@ def _add_predict(commands) -> None:
     predict.add_argument("--checkpoint", required=True, type=Path, help="a c2f checkpoint")
     predict.add_argument("images", nargs="+", type=Path, help="image files")
     add_inference_options(predict)
-    predict.set_defaults(run=_predict)
-
-
-def _predict(args) -> None:
-    for result in predict_images(args.checkpoint, args.images, **inference_model(args)):
-        print(json.dumps(result))
+    predict.set_defaults(run="predict")
 
 
 def _add_export(commands) -> None:
@@ -220,28 +148,7 @@ def _add_export(commands) -> None:
         "--image-size", type=int_in(*EXPORT_IMAGE_SIZES), help="square input side (default: the checkpoint's crop)"
     )
     export.add_argument("--opset", type=int_in(*EXPORT_OPSETS), default=17, help="ONNX opset (default 17)")
-    export.set_defaults(run=_export)
-
-
-def _export(args) -> None:
-    predictor = Predictor.from_checkpoint(args.checkpoint, device="cpu")  # onnxruntime checks it on the CPU
-    path = export_onnx(predictor, args.onnx, image_size=args.image_size, opset=args.opset)
-    size = args.image_size or predictor.transform.crop
-    difference = check_onnx(predictor.model, path, torch.randn(2, 3, size, size))
-    if not difference <= EXPORT_TOLERANCE_M:
-        raise C2FError(
-            f"{path}: onnxruntime's pose differs from PyTorch's by {difference:.2e} (tolerance "
-            f"{EXPORT_TOLERANCE_M:g}): the exported graph does not compute the model"
-        )
-    print(f"wrote {path}; onnxruntime vs PyTorch on random images: max pose difference {difference:.2e}")
-    if args.calibration is not None and args.openvino is None:
-        raise C2FError("--calibration quantises the OpenVINO IR: give --openvino DIR too")
-    if args.openvino is not None:
-        calibration = None
-        if args.calibration is not None:
-            calibration = calibration_set(predictor, args.data or args.calibration.parent, args.calibration)
-        xml = export_openvino(path, args.openvino, calibration)
-        print(f"wrote {xml} ({'int8, NNCF' if calibration is not None else 'fp32'})")
+    export.set_defaults(run="export")
 
 
 # ---------------------------------------------------------------------- demo and benchmarks
@@ -257,11 +164,7 @@ def _add_demo(commands) -> None:
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
     demo.add_argument("--seed", type=non_negative_int, default=0, help="seed of the data and of training")
     add_set_option(demo, "override a tiny-preset setting")
-    demo.set_defaults(run=_demo)
-
-
-def _demo(args) -> None:
-    run_demo(args.out, overrides=args.set, seed=args.seed)
+    demo.set_defaults(run="demo")
 
 
 def _add_bench(commands) -> None:
@@ -278,7 +181,7 @@ def _add_bench(commands) -> None:
         "accuracy: the paper's claims tested on the synthetic bench scenes: c2f initialised from MS-Transformer "
         "and from scratch, K = 1, 2, 4, 8, per-scene APRs, image retrieval, both protocols (--repeats 3: "
         "the committed study; --quick: about a minute); sfm: COLMAP poses every scene of --preset from its "
-        "pixels, compared to the rendered poses (c2f.sfm_check)",
+        "pixels, compared to the rendered poses (c2f.study.sfm_check)",
     )
     parser.add_argument(
         "--repeats", type=positive_int, default=1, help="accuracy: seeds 0 … N-1, and their spread (default 1)"
@@ -308,52 +211,7 @@ def _add_bench(commands) -> None:
     parser.add_argument(
         "--precision", choices=PRECISIONS, help="latency: time only this precision in the runtimes table (default: all)"
     )
-    parser.set_defaults(run=_bench)
-
-
-def _bench(args) -> None:
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    if args.study == "latency":
-        study = bench.run_latency(quick=args.quick, threads=args.threads, log=None)
-        print(bench.format_latency(study))
-        study["runtimes"] = runtime_study(
-            reference_set(log=print),
-            runtimes=[args.runtime] if args.runtime else RUNTIMES,
-            precisions=[args.precision] if args.precision else PRECISIONS,
-            threads=args.threads,
-            log=None,
-            **(QUICK_RUNTIMES if args.quick else {}),
-        )
-        print(format_runtimes(study["runtimes"]))
-        if args.out:
-            write_json(args.out, study, indent=2)
-    elif args.study == "accuracy":
-        study = run_accuracy(
-            out=args.out,
-            quick=args.quick,
-            repeats=args.repeats,
-            log=print,
-            rows_dir=args.rows,
-            train=not args.only_finished,
-        )
-        if study.get("partial"):
-            print(
-                f"partial study, not saved to --out: {len(study['missing'])} run(s) missing: "
-                + "; ".join(study["missing"])
-            )
-            return
-        print(format_accuracy(study))
-    elif args.study == "sfm":
-        study = sfm_check(args.preset, scenes=args.scenes, log=print)
-        print(format_sfm_check(study))
-        if args.out:
-            write_json(args.out, study, indent=2)
-    else:
-        study = bench.run_train(out=args.out, quick=args.quick, log=None, device=args.device)
-        print(bench.format_train(study))
-    if args.out:
-        print(f"written to {args.out}")
+    parser.set_defaults(run="bench")
 
 
 # ---------------------------------------------------------------------- entry point
@@ -382,8 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    run = args.run if callable(args.run) else getattr(importlib.import_module("c2f.cli.commands"), "run_" + args.run)
     try:
-        args.run(args)
+        run(args)
     except C2FError as error:
         print(f"c2f: error: {error}", file=sys.stderr)
         return 2

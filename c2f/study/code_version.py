@@ -1,6 +1,6 @@
 """A key for the code that computes something: a hash of the c2f modules a module imports.
 
-The cache of trained runs (:func:`c2f.train.cached_run`) is keyed by it, so that a change to
+The cache of trained runs (:func:`c2f.study.cache.cached_run`) is keyed by it, so that a change to
 the model, the loss, the data pipeline or the training loop trains again instead of handing
 back a model that the current code would not produce. The hash is of each module's syntax tree
 without docstrings, so comments, docstrings and formatting change nothing.
@@ -14,7 +14,7 @@ import hashlib
 from pathlib import Path
 
 PACKAGE = "c2f"
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parents[1]  # c2f/ (this file is c2f/study/code_version.py)
 
 
 def source_fingerprint(source: str) -> str:

@@ -28,8 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from c2f.errors import C2FError
-from c2f.predictor import Predictor
+from c2f.errors import C2FError, require
 
 INPUT_NAME = "images"
 
@@ -51,35 +50,14 @@ class _InferenceOutputs(nn.Module):
         return tuple(outputs[name] for name in self.names)
 
 
-def _require(module_name: str, purpose: str):
-    """Import an optional dependency when it is needed (onnx, onnxruntime: heavy, and not needed
-    for anything else), with a clear error when it is missing."""
-    try:
-        return __import__(module_name)
-    except ImportError:
-        raise C2FError(
-            f"{purpose} needs the '{module_name}' package, which is not installed (pip install {module_name})"
-        ) from None
+def export_onnx(model: nn.Module, onnx_path, image_size: int = 224, opset: int = 17) -> Path:
+    """Write the eval-mode inference graph of ``model`` to ``onnx_path``; returns the path.
 
-
-def _model_and_image_size(source, image_size):
-    """A model and the image side: given, else the checkpoint's test crop (224 for a bare model)."""
-    if isinstance(source, nn.Module):
-        return source, image_size or 224
-    predictor = source if isinstance(source, Predictor) else Predictor.from_checkpoint(source)
-    return predictor.model, image_size or predictor.transform.crop
-
-
-def export_onnx(source, onnx_path, image_size=None, opset: int = 17) -> Path:
-    """Write the eval-mode inference graph of ``source`` to ``onnx_path``; returns the path.
-
-    ``source``: a model, a :class:`c2f.predictor.Predictor`, or a checkpoint file (read once).
-    ``image_size``: the square image side the graph is traced at (default: the checkpoint's
-    test crop, i.e. its training crop, else 224). The model's own training/eval mode is
+    ``image_size``: the square image side the graph is traced at (a checkpoint's is its test
+    crop, :attr:`c2f.predictor.Predictor.transform`). The model's own training/eval mode is
     restored afterwards.
     """
-    onnx = _require("onnx", "ONNX export")
-    model, image_size = _model_and_image_size(source, image_size)
+    onnx = require("onnx", "ONNX export")
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = _InferenceOutputs(model)
@@ -116,7 +94,7 @@ def export_onnx(source, onnx_path, image_size=None, opset: int = 17) -> Path:
 
 def onnx_predict(onnx_path, images) -> dict:
     """Run an exported graph with onnxruntime on the CPU: (B, 3, H, W) float32 -> dict of arrays."""
-    onnxruntime = _require("onnxruntime", "running an ONNX model")
+    onnxruntime = require("onnxruntime", "running an ONNX model")
     onnx_path = Path(onnx_path)
     if not onnx_path.is_file():
         raise C2FError(f"{onnx_path}: ONNX file not found")

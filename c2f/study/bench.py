@@ -7,7 +7,7 @@ matrix-multiply rate it reaches. Sizes are set beside the paper's (``PAPER_SIZE_
 count backbone parts the authors compute and never use (we do not build those); the paper gives
 no runtime we could set beside ours on this hardware, so none is printed.
 
-Each row times the model as built (``eager_ms``), as ``c2f.inference.prepare_for_inference``
+Each row times the model as built (``eager_ms``), as ``c2f.deploy.inference.prepare_for_inference``
 leaves it (``ms``: BatchNorm folded, channels-last) and, where the processor (or GPU) has native
 bf16 matrix units (``bf16_supported``), prepared with bf16 Transformers (``bf16_ms``);
 ``pose_difference`` says how far that moves the pose. ``train_throughput`` times full optimiser
@@ -32,13 +32,13 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
 from c2f.config import ModelConfig, TrainConfig, load_preset
+from c2f.deploy.inference import prepare_for_inference
+from c2f.engine.devices import bf16_supported, resolve_device, synchronize
+from c2f.engine.optim import freeze, frozen_modules_to_eval, make_optimizer
 from c2f.evaluate import pose_errors
 from c2f.files import write_json
-from c2f.inference import bf16_supported, prepare_for_inference
 from c2f.loss import C2FLoss
-from c2f.model import C2FMSTransformer
-from c2f.optim import freeze, frozen_modules_to_eval, make_optimizer
-from c2f.predictor import resolve_device, synchronize
+from c2f.model import C2FMSTransformer, model_size
 
 PAPER_SIZE_MB = {2: 40.8, 6: 74.6}
 SCENE_COUNTS = (1, 4, 7, 10, 100, 500, 1000)
@@ -158,13 +158,6 @@ def median_forward_seconds(model, images, repeats: int = 10, warmup: int = 3) ->
         once()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
-
-
-def model_size(model) -> tuple[int, float]:
-    """(parameters, megabytes of parameters and buffers as stored, in 10^6 bytes)."""
-    parameters = sum(p.numel() for p in model.parameters())
-    stored = sum(t.numel() * t.element_size() for t in list(model.parameters()) + list(model.buffers()))
-    return parameters, stored / 1e6
 
 
 def latency_study(
