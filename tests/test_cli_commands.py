@@ -154,7 +154,7 @@ def test_export_fails_when_onnxruntime_disagrees_beyond_the_tolerance(checkpoint
     result = run_cli("export", "--checkpoint", checkpoint, "--onnx", tmp_path / "m.onnx")
     one_line_error(result, "onnxruntime's pose differs from PyTorch's by 1.00e-02 (tolerance 0.001)")
     # NaN compares false with everything: it must fail too (the graph written above serves again)
-    monkeypatch.setattr(c2f.cli.main, "export_onnx", lambda predictor, path, **options: Path(path))
+    monkeypatch.setattr(c2f.cli.commands, "export_onnx", lambda model, path, **options: Path(path))
     monkeypatch.setattr(c2f.cli.commands, "check_onnx", lambda model, path, images: float("nan"))
     one_line_error(
         run_cli("export", "--checkpoint", checkpoint, "--onnx", tmp_path / "m.onnx"), "differs from PyTorch's by nan"
