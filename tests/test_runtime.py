@@ -152,13 +152,13 @@ def test_evaluate_with_openvino_equals_evaluate(tmp_path):
     common = ["evaluate", "--checkpoint", str(checkpoint), "--data", str(data), "--labels", str(data / "test.csv")]
     common += ["--no-progress"]
     reports = {}
-    for name, extra in (("torch", []), ("openvino", ["--runtime", "openvino"])):
+    for name, extra in (("eager", []), ("openvino", ["--runtime", "openvino"])):
         result = run_cli(*common, "--out", str(tmp_path / f"{name}.json"), *extra)
         assert result.returncode == 0, result.stderr
         reports[name] = json.loads((tmp_path / f"{name}.json").read_text())
     assert reports["openvino"]["runtime"] == "openvino" and reports["openvino"]["precision"] == "fp32"
-    assert reports["torch"]["runtime"] == "torch"
-    for scene, values in reports["torch"]["scenes"].items():
+    assert reports["eager"]["runtime"] == "eager"  # the default: the model as trained
+    for scene, values in reports["eager"]["scenes"].items():
         other = reports["openvino"]["scenes"][scene]
         assert other["median_position_m"] == pytest.approx(values["median_position_m"], abs=1e-4)
         assert other["median_orientation_deg"] == pytest.approx(values["median_orientation_deg"], abs=1e-3)
