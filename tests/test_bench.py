@@ -26,7 +26,9 @@ from c2f.study.bench import (
     run_latency,
     train_study,
     train_throughput,
+    training_step_flops,
 )
+from c2f.study.flops import count_flops
 
 # The small model's settings as overrides of a preset's model (the preset keeps its scene count).
 SMALL_MODEL = {name: value for name, value in SMALL_MODEL_CONFIG.items() if name != "num_scenes"}
@@ -135,7 +137,32 @@ def test_train_throughput_is_positive_and_finite():
     row = study["rows"][0]
     assert row["crop"] == 96 and row["fp32_images_per_s"] > 0
     assert row["fp32_step_s"] == pytest.approx(2 / row["fp32_images_per_s"])
+    # the step's FLOPs over its time, and that over the machine's measured matmul rate
+    assert row["fp32_gflop_per_s"] == pytest.approx(row["step_gflop"] / row["fp32_step_s"])
+    assert row["fp32_share_of_matmul_rate"] == pytest.approx(row["fp32_gflop_per_s"] / study["machine"]["fp32_gflops"])
     if bf16_supported("cpu"):
         assert row["bf16_images_per_s"] > 0 and row["bf16_speedup"] > 0
     json.dumps(study)
     assert "tiny" in format_train(study)
+
+
+def test_a_depthwise_convolutions_backward_is_counted_as_two_forward_passes_not_c_times_more():
+    # by hand: a 3×3 depthwise convolution of C channels on B×C×H×W ("same" padding) does
+    # B·C·H·W·9 multiply-adds forward, and as many for each gradient (of its input, of its weights)
+    batch, channels, side = 2, 32, 8
+    conv = torch.nn.Conv2d(channels, channels, 3, padding=1, groups=channels, bias=False)
+    images = torch.randn(batch, channels, side, side, requires_grad=True)
+    forward = 2 * batch * channels * side * side * 9
+
+    def step():
+        conv(images).sum().backward()
+
+    assert count_flops(lambda: conv(images)) == forward
+    assert count_flops(step) == 3 * forward
+    # torch's own counter takes the weight gradient for a dense one: C times the forward
+    assert count_flops(step, corrected=False) == 2 * forward + channels * forward
+
+
+def test_a_tiny_training_step_counts_its_flops_both_ways():
+    counted = training_step_flops("tiny", batch_size=2, model_overrides=SMALL_MODEL)
+    assert 0 < counted["flops"] < counted["torch_counter_flops"]

@@ -28,8 +28,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.nn.attention import SDPBackend, sdpa_kernel
-from torch.utils.flop_counter import FlopCounterMode
 
 from c2f.config import ModelConfig, TrainConfig, load_preset
 from c2f.deploy.inference import prepare_for_inference
@@ -39,6 +37,7 @@ from c2f.evaluate import pose_errors
 from c2f.files import write_json
 from c2f.loss import C2FLoss
 from c2f.model import C2FMSTransformer, model_size
+from c2f.study.flops import count_flops, forward_flops
 
 PAPER_SIZE_MB = {2: 40.8, 6: 74.6}
 SCENE_COUNTS = (1, 4, 7, 10, 100, 500, 1000)
@@ -123,23 +122,6 @@ def matmul_rate(dtype=torch.float32, size: int = 1024, seconds: float = 0.5) -> 
         a @ b
         runs += 1
     return 2 * size**3 * runs / (time.perf_counter() - start) / 1e9
-
-
-def forward_flops(model, images) -> int:
-    """FLOPs of one forward pass, counted by torch's FlopCounterMode (a multiply-add is 2 FLOPs)."""
-    counter = FlopCounterMode(display=False)
-    requires_grad = [p.requires_grad for p in model.parameters()]
-    model.requires_grad_(False)
-    # FlopCounterMode has no formula for the CPU fused attention kernel and would silently skip
-    # the attention products; the math kernel computes the same thing and is counted. Autograd
-    # stays on: the counter's module tracker fails under no_grad / inference_mode.
-    try:
-        with sdpa_kernel(SDPBackend.MATH), counter:
-            model(images)
-    finally:
-        for parameter, flag in zip(model.parameters(), requires_grad, strict=True):
-            parameter.requires_grad_(flag)
-    return int(counter.get_total_flops())
 
 
 def median_forward_seconds(model, images, repeats: int = 10, warmup: int = 3) -> float:
@@ -314,6 +296,53 @@ def _train_config(preset) -> TrainConfig:
     return preset if isinstance(preset, TrainConfig) else load_preset(preset)
 
 
+def _training_step(preset, batch_size: int, dtype=None, num_scenes=None, model_overrides=None, device="cpu"):
+    """``(step, batches, name)`` for timing a preset's training: ``step(images, pose, ids)`` runs
+    forward (ground-truth scene and clusters), the C2F loss, backward and one Adam step on a model
+    with the preset's frozen parameters frozen; ``batches(n)`` draws ``n`` random batches."""
+    config = _train_config(preset)
+    name = preset if isinstance(preset, str) else ""
+    values = {**config.model.to_dict(), **(model_overrides or {}), "pretrained_backbone": False}
+    values["num_scenes"] = num_scenes or values["num_scenes"] or PRESET_SCENES.get(Path(name).stem, 7)
+    model_config = ModelConfig.from_dict(values, source=f"preset {name or 'config'}, model")
+    device = torch.device(device)
+    torch.manual_seed(0)
+    model = C2FMSTransformer(model_config).to(device).train()
+    freeze(model, config.freeze)
+    frozen_modules_to_eval(model)
+    loss_fn = C2FLoss(config.s_x, config.s_q, learnable=config.learnable_loss_weights).to(device)
+    optimizer = make_optimizer([model, loss_fn], config)
+    generator = torch.Generator().manual_seed(0)
+    side = config.crop
+    scenes, kx, kq = model_config.num_scenes, model_config.position_clusters, model_config.orientation_clusters
+
+    def batches(count):
+        drawn = []
+        for _ in range(count):
+            images = torch.randn(batch_size, 3, side, side, generator=generator)
+            pose = torch.randn(batch_size, 7, generator=generator)
+            ids = [torch.randint(0, max(n, 1), (batch_size,), generator=generator) for n in (scenes, kx, kq)]
+            drawn.append((images.to(device), pose.to(device), [i.to(device) for i in ids]))
+        return drawn
+
+    def step(images, pose, ids):
+        scene, position_cluster, orientation_cluster = ids
+        position_cluster = position_cluster if kx else None
+        orientation_cluster = orientation_cluster if kq else None
+        with torch.autocast(
+            device.type, dtype=dtype or torch.bfloat16, enabled=dtype is not None and dtype != torch.float32
+        ):
+            outputs = model(images, scene, position_cluster, orientation_cluster)
+            loss = loss_fn(outputs, pose, scene, position_cluster, orientation_cluster)["total"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        synchronize(device)
+        return loss
+
+    return step, batches, name
+
+
 def train_throughput(
     preset="tiny",
     steps: int = 3,
@@ -333,53 +362,29 @@ def train_throughput(
     depend on what the pixels show. ``warmup`` untimed steps first. ``model_overrides`` replaces
     model settings (e.g. a smaller width for a test); the backbone is never pretrained here.
     """
-    config = _train_config(preset)
-    name = preset if isinstance(preset, str) else ""
-    values = {**config.model.to_dict(), **(model_overrides or {}), "pretrained_backbone": False}
-    values["num_scenes"] = num_scenes or values["num_scenes"] or PRESET_SCENES.get(Path(name).stem, 7)
-    model_config = ModelConfig.from_dict(values, source=f"preset {name or 'config'}, model")
-    device = torch.device(device)
-    torch.manual_seed(0)
-    model = C2FMSTransformer(model_config).to(device).train()
-    freeze(model, config.freeze)
-    frozen_modules_to_eval(model)
-    loss_fn = C2FLoss(config.s_x, config.s_q, learnable=config.learnable_loss_weights).to(device)
-    optimizer = make_optimizer([model, loss_fn], config)
-    generator = torch.Generator().manual_seed(0)
-    side = config.crop
-    scenes, kx, kq = model_config.num_scenes, model_config.position_clusters, model_config.orientation_clusters
-
-    def batch():
-        images = torch.randn(batch_size, 3, side, side, generator=generator)
-        pose = torch.randn(batch_size, 7, generator=generator)
-        ids = [torch.randint(0, max(count, 1), (batch_size,), generator=generator) for count in (scenes, kx, kq)]
-        return images.to(device), pose.to(device), [i.to(device) for i in ids]
-
-    def step(images, pose, ids):
-        scene, position_cluster, orientation_cluster = ids
-        position_cluster = position_cluster if kx else None
-        orientation_cluster = orientation_cluster if kq else None
-        with torch.autocast(
-            device.type, dtype=dtype or torch.bfloat16, enabled=dtype is not None and dtype != torch.float32
-        ):
-            outputs = model(images, scene, position_cluster, orientation_cluster)
-            loss = loss_fn(outputs, pose, scene, position_cluster, orientation_cluster)["total"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        synchronize(device)
-        return loss
-
-    batches = [batch() for _ in range(warmup + steps)]
+    step, batches, name = _training_step(preset, batch_size, dtype, num_scenes, model_overrides, device)
+    drawn = batches(warmup + steps)
     for index in range(warmup):
-        step(*batches[index])
+        step(*drawn[index])
     start = time.perf_counter()
     for index in range(warmup, warmup + steps):
-        loss = step(*batches[index])
+        loss = step(*drawn[index])
     elapsed = time.perf_counter() - start
     if not torch.isfinite(loss):
         raise RuntimeError(f"training loss became {loss.item()} while timing {name or 'a config'}")
     return steps * batch_size / elapsed
+
+
+def training_step_flops(preset="tiny", batch_size: int = 8, model_overrides=None) -> dict:
+    """FLOPs of one training step of a preset (:func:`train_throughput`'s step): ``flops``, counted
+    right (:mod:`c2f.study.flops`), and ``torch_counter_flops``, torch's own count, which counts
+    depthwise convolutions' weight gradients as dense ones."""
+    step, batches, _ = _training_step(preset, batch_size, model_overrides=model_overrides)
+    (batch,) = batches(1)
+    return {
+        "flops": count_flops(lambda: step(*batch)),
+        "torch_counter_flops": count_flops(lambda: step(*batch), corrected=False),
+    }
 
 
 def train_study(
@@ -423,11 +428,21 @@ def train_study(
                     preset, steps, batch_size, torch.bfloat16, warmup, model_overrides=overrides, device=device
                 )
                 row.update(bf16_images_per_s=reduced, bf16_step_s=batch_size / reduced, bf16_speedup=reduced / fp32)
+            counted = training_step_flops(preset, batch_size, overrides)
+            row.update(
+                step_gflop=counted["flops"] / 1e9,
+                step_gflop_torch_counter=counted["torch_counter_flops"] / 1e9,
+                fp32_gflop_per_s=counted["flops"] / 1e9 / row["fp32_step_s"],
+            )
             row["device"] = str(device)
             rows.append(row)
             if log:
                 log(format_train_row(row))
-    return {"machine": machine_info({}), "rows": rows}
+    device = torch.device(device)
+    rate = max(matmul_rate(torch.float32) for _ in range(3)) if device.type == "cpu" else None
+    for row in rows:  # how much of the machine's dense matmul rate a step reaches
+        row["fp32_share_of_matmul_rate"] = None if rate is None else row["fp32_gflop_per_s"] / rate
+    return {"machine": machine_info({"fp32_gflops": rate} if rate else {}), "rows": rows}
 
 
 def run_train(out=None, quick: bool = False, log=print, device="cpu") -> dict:
@@ -449,6 +464,12 @@ def format_train_row(row: dict) -> str:
         f"{row['preset']:>10}  {row['crop']}px  batch {row['batch_size']}, {setting}: "
         f"fp32 {row['fp32_images_per_s']:7.2f} images/s ({row['batch_size'] / row['fp32_images_per_s']:.2f} s/step)"
     )
+    if row.get("step_gflop") is not None:
+        share = row.get("fp32_share_of_matmul_rate")
+        text += (
+            f", {row['step_gflop']:.2f} GFLOP a step (torch's counter: {row['step_gflop_torch_counter']:.1f}), "
+            f"{row['fp32_gflop_per_s']:.1f} GFLOP/s" + (f" = {share:.0%} of the matmul rate" if share else "")
+        )
     if row.get("bf16_images_per_s") is not None:
         text += (
             f"  bf16 {row['bf16_images_per_s']:7.2f} images/s "

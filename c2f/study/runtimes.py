@@ -25,13 +25,13 @@ from c2f.engine.devices import bf16_supported
 from c2f.errors import C2FError
 from c2f.predictor import Predictor
 from c2f.study.bench import (
-    forward_flops,
     machine_info,
     matmul_rate,
     output_difference,
     paper_model,
 )
 from c2f.study.cache import cached_run, ensure_trained
+from c2f.study.flops import forward_flops
 
 # The bar for a reduced-precision path: median change and share of flipped selections.
 POSE_TARGET = {"median_position_m": 0.01, "median_orientation_deg": 0.5, "selection_change_share": 0.02}
