@@ -28,7 +28,7 @@ PRESET_DIR = Path(__file__).resolve().parent / "presets"
 # Fields that describe a recipe in words and change nothing in what it trains.
 PROSE_FIELDS = ("description", "reproduces")
 # Fields that change how a run goes (speed, logs, files) and not its numbers: they may differ on resume.
-RUNTIME_FIELDS = ("progress", "num_workers", "log_every", "checkpoint_every", "dist_timeout_s")
+RUNTIME_FIELDS = ("progress", "num_workers", "log_every", "checkpoint_every", "dist_timeout_s", "image_cache_mb")
 # Training arithmetic: fp32; tf32 (CUDA's TF32 matrix units for fp32 work); bf16 (autocast, TF32 beside it).
 TRAIN_PRECISIONS = ("fp32", "tf32", "bf16")
 # Which held-out rows of --val labels a validation scores: "auto" is 'val' where the file has any, else 'test'.
@@ -126,6 +126,9 @@ class TrainConfig:
     color_jitter: list = field(default_factory=lambda: [0.5, 0.5, 0.5, 0.2])
     equalize_scenes: bool = False
     num_workers: int = -1  # data-loading processes per training process; -1: c2f.train.default_workers
+    # decoded, resized training images kept in memory (per loader process), in MB: the same
+    # samples, decoded once instead of every epoch (0: decode every time)
+    image_cache_mb: float = 2000
     # optimisation (Adam as the paper: beta 0.9/0.999, eps 1e-10; weight decay 1e-4 and gamma 0.1 as the authors' code)
     batch_size: int = 8  # the global batch: divided among the processes of a torchrun job
     precision: str = "fp32"  # TRAIN_PRECISIONS
@@ -178,7 +181,7 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise at(source, f"must be an integer >= {low}, got {value!r}", field=name)
-        for name in ("lr", "weight_decay", "adam_eps", "lr_gamma"):
+        for name in ("lr", "weight_decay", "adam_eps", "lr_gamma", "image_cache_mb"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
                 raise at(source, f"must be a number >= 0, got {value!r}", field=name)

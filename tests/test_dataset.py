@@ -211,6 +211,28 @@ def test_train_transform_reproducible_with_seed_and_different_across_seeds(data)
     assert not torch.allclose(first, other)
 
 
+def test_the_image_cache_decodes_each_image_once_and_changes_no_sample(data, monkeypatch):
+    decoded = []
+    real_read = ds.read_rgb
+    monkeypatch.setattr(ds, "read_rgb", lambda path: decoded.append(path) or real_read(path))
+    plain = make_dataset(data, train=True, resize=32, crop=24)
+    cached = make_dataset(data, train=True, resize=32, crop=24, cache_mb=1)
+    for epoch in range(3):
+        for row in range(len(plain)):
+            seed = 100 * epoch + row  # the same augmentation draw for both
+            a = plain.item(row, torch.Generator().manual_seed(seed))["image"]
+            b = cached.item(row, torch.Generator().manual_seed(seed))["image"]
+            assert torch.equal(a, b)
+    rows = len(plain)
+    assert len(decoded) == 3 * rows + rows  # the plain dataset every epoch, the cached one once
+    # a budget too small for one image caches nothing (and still gives the same samples)
+    decoded.clear()
+    tight = make_dataset(data, train=True, resize=32, crop=24, cache_mb=1e-4)
+    for _ in range(2):
+        tight.item(0, torch.Generator().manual_seed(1))
+    assert len(decoded) == 2
+
+
 def test_dataloader_workers_are_reproducible(data):
     dataset = make_dataset(data, train=True)
 

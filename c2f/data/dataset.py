@@ -201,7 +201,14 @@ class PoseTransform:
         self.jitter = ColorJitter(*jitter) if train else None
 
     def __call__(self, image: np.ndarray, generator: torch.Generator | None = None) -> torch.Tensor:
-        image = resize_shorter_side(image, self.resize)
+        return self.augment(self.resized(image), generator)
+
+    def resized(self, image: np.ndarray) -> np.ndarray:
+        """The deterministic first step: the shorter side resized to ``resize`` (uint8 stays uint8)."""
+        return resize_shorter_side(image, self.resize)
+
+    def augment(self, image: np.ndarray, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The rest, from a :meth:`resized` image: the crop, the jitter (training), normalisation."""
         if self.train:
             image = random_crop(image, self.crop, generator)
         else:
@@ -255,6 +262,7 @@ class PoseDataset(Dataset):
         crop: int = 224,
         color_jitter=DEFAULT_JITTER,
         split: str | None = None,
+        cache_mb: float = 0,
     ):
         if isinstance(labels, Labels):
             table = labels.select(split=split) if split is not None else labels
@@ -286,6 +294,9 @@ class PoseDataset(Dataset):
         orientation = canonical_quaternion(table.orientation) if targets is None else targets.orientation
         self.poses = np.concatenate([table.position, orientation], axis=1).astype(np.float32)
         self.transform = PoseTransform(train, resize, crop, color_jitter)
+        # decoded and resized images kept in memory, up to cache_mb: an epoch after the first
+        # decodes nothing, and what follows the resize draws exactly what it drew before
+        self._cache, self._cache_budget = {}, int(cache_mb * 1e6)
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -301,6 +312,17 @@ class PoseDataset(Dataset):
             )
         return image
 
+    def resized_image(self, row: int) -> np.ndarray:
+        """The row's image decoded and resized (the transform's deterministic part), from the
+        in-memory cache when it holds it; kept there while the budget (``cache_mb``) allows."""
+        image = self._cache.get(row)
+        if image is None:
+            image = self.transform.resized(self.load_image(row))
+            if image.nbytes <= self._cache_budget:
+                self._cache[row] = image
+                self._cache_budget -= image.nbytes
+        return image
+
     def __getitem__(self, row: int) -> dict:
         return self.item(row)
 
@@ -308,7 +330,7 @@ class PoseDataset(Dataset):
         """Row ``row``, its augmentation drawn from ``generator`` (None: torch's global one)."""
         row = int(row)
         item = {
-            "image": self.transform(self.load_image(row), generator),
+            "image": self.transform.augment(self.resized_image(row), generator),
             "pose": torch.from_numpy(self.poses[row].copy()),
             "scene": torch.tensor(self.scene_ids[row], dtype=torch.int64),
         }

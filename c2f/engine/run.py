@@ -192,6 +192,7 @@ def _training_data(config: TrainConfig, train_labels, centroids, data_root, rank
         resize=config.resize,
         crop=config.crop,
         color_jitter=tuple(config.color_jitter),
+        cache_mb=config.image_cache_mb,
     )
     sampler = EpochSampler(
         train_labels.scene_ids(centroids.scene_names),
