@@ -55,10 +55,20 @@ def frozen_modules_to_eval(model: nn.Module) -> list[str]:
 
 def make_optimizer(modules, config) -> torch.optim.Adam:
     """Adam over the trainable parameters of ``modules`` (the model and the loss, whose s_x and
-    s_q learn too) with ``config``'s lr, betas, eps and weight decay."""
+    s_q learn too) with ``config``'s lr, betas, eps and weight decay.
+
+    ``foreach``: one multi-tensor kernel per operation instead of a Python loop over the tensors
+    (torch's default on CUDA, not on the CPU): the same numbers bit for bit, and on the tiny
+    model's ~260 tensors the step about twice as fast on a CPU (``fused`` would be faster still
+    but rounds differently)."""
     parameters = [p for module in modules for p in module.parameters() if p.requires_grad]
     return torch.optim.Adam(
-        parameters, lr=config.lr, betas=tuple(config.adam_betas), eps=config.adam_eps, weight_decay=config.weight_decay
+        parameters,
+        lr=config.lr,
+        betas=tuple(config.adam_betas),
+        eps=config.adam_eps,
+        weight_decay=config.weight_decay,
+        foreach=True,
     )
 
 
