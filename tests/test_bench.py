@@ -29,6 +29,7 @@ from c2f.study.bench import (
     training_step_flops,
 )
 from c2f.study.flops import count_flops
+from c2f.study.train_profile import PARTS, format_profile, profile_training
 
 # The small model's settings as overrides of a preset's model (the preset keeps its scene count).
 SMALL_MODEL = {name: value for name, value in SMALL_MODEL_CONFIG.items() if name != "num_scenes"}
@@ -166,3 +167,14 @@ def test_a_depthwise_convolutions_backward_is_counted_as_two_forward_passes_not_
 def test_a_tiny_training_step_counts_its_flops_both_ways():
     counted = training_step_flops("tiny", batch_size=2, model_overrides=SMALL_MODEL)
     assert 0 < counted["flops"] < counted["torch_counter_flops"]
+
+
+@pytest.mark.slow
+def test_a_profiled_step_is_the_sum_of_its_four_timed_parts():
+    small = [f"model.{name}={value}" for name, value in SMALL_MODEL.items()]
+    profile = profile_training("tiny", steps=2, warmup=1, epochs_before=0, overrides=["batch_size=4", *small])
+    assert set(profile["seconds"]) == set(PARTS) and all(s > 0 for s in profile["seconds"].values())
+    assert profile["step_s"] == pytest.approx(sum(profile["seconds"].values()))
+    assert profile["images_per_s"] == pytest.approx(4 / profile["step_s"])
+    assert profile["gflop_per_s"] == pytest.approx(profile["step_gflop"] / profile["step_s"])
+    assert "loading" in format_profile(profile) and "GFLOP a step" in format_profile(profile)

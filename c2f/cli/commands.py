@@ -26,6 +26,7 @@ from c2f.study.accuracy import run_accuracy
 from c2f.study.accuracy_report import format_accuracy
 from c2f.study.runtimes import QUICK_RUNTIMES, format_runtimes, reference_set, runtime_study
 from c2f.study.sfm_check import format_sfm_check, sfm_check
+from c2f.study.train_profile import format_profile, profile_training
 from c2f.train import train
 
 
@@ -145,8 +146,13 @@ def run_bench(args) -> None:
             return
         print(format_accuracy(study))
     elif args.study == "sfm":
-        study = sfm_check(args.preset, scenes=args.scenes, log=print)
+        study = sfm_check(args.preset or "bench", scenes=args.scenes, log=print)
         print(format_sfm_check(study))
+        if args.out:
+            write_json(args.out, study, indent=2)
+    elif args.preset:
+        study = profile_training(args.preset, steps=3 if args.quick else 20, warmup=1 if args.quick else 3)
+        print(format_profile(study))
         if args.out:
             write_json(args.out, study, indent=2)
     else:

@@ -200,7 +200,10 @@ def _add_bench(commands) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
     parser.add_argument(
-        "--preset", choices=list(SYNTH_PRESETS), default="bench", help="sfm: the synthetic preset (default bench)"
+        "--preset",
+        choices=list(SYNTH_PRESETS),
+        help="sfm: the synthetic preset (default bench); train: profile this preset's steps on its own data "
+        "(loading, forward, backward, optimiser) instead of the random-image table",
     )
     parser.add_argument("--scenes", nargs="+", metavar="SCENE", help="sfm: only these scenes (default: all)")
     parser.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
