@@ -35,7 +35,7 @@ def test_every_tiny_scene_registers_and_lands_on_its_rendered_poses(tiny_check):
     assert [row["scene"] for row in tiny_check["scenes"]] == [scene["name"] for scene in scenes]
     for row, scene in zip(tiny_check["scenes"], scenes, strict=True):
         assert row["images"] == scene["frames"] == row["registered"] + row["unregistered"]
-        # measured (2 threads): 92-100 % registered, median error 0.06-1.7 % of the extent
+        # one COLMAP thread: the same numbers every run (with more, courtyard_b varied 0.5-2.8 %)
         assert row["registered"] >= MIN_REGISTERED * row["images"], row
         assert row["median_centre_error_m"] < MAX_MEDIAN_ERROR * max(scene["extent_m"]), row
         assert row["median_orientation_error_deg"] < 3.0, row

@@ -25,7 +25,7 @@ from c2f.study import bench
 from c2f.study.accuracy import run_accuracy
 from c2f.study.accuracy_report import format_accuracy
 from c2f.study.runtimes import QUICK_RUNTIMES, format_runtimes, reference_set, runtime_study
-from c2f.study.sfm_check import format_sfm_check, sfm_check
+from c2f.study.sfm_check import DETERMINISTIC_THREADS, format_sfm_check, sfm_check
 from c2f.study.train_profile import format_profile, profile_training
 from c2f.train import train
 
@@ -146,7 +146,9 @@ def run_bench(args) -> None:
             return
         print(format_accuracy(study))
     elif args.study == "sfm":
-        study = sfm_check(args.preset or "bench", scenes=args.scenes, log=print)
+        study = sfm_check(
+            args.preset or "bench", scenes=args.scenes, num_threads=args.threads or DETERMINISTIC_THREADS, log=print
+        )
         print(format_sfm_check(study))
         if args.out:
             write_json(args.out, study, indent=2)

@@ -206,7 +206,11 @@ def _add_bench(commands) -> None:
         "(loading, forward, backward, optimiser) instead of the random-image table",
     )
     parser.add_argument("--scenes", nargs="+", metavar="SCENE", help="sfm: only these scenes (default: all)")
-    parser.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
+    parser.add_argument(
+        "--threads",
+        type=positive_int,
+        help="torch threads (default: torch's choice); sfm: COLMAP's threads (default 1, the repeatable count)",
+    )
     parser.add_argument("--device", default="cpu", help="train: cpu (default), cuda or cuda:N")
     parser.add_argument(
         "--runtime", choices=RUNTIMES, help="latency: time only this runtime in the runtimes table (default: all)"

@@ -15,6 +15,11 @@ to fails the first, as ours did before its surfaces got :func:`~c2f.data.synthet
 surface_detail`. Each scene: its frames of every sequence, exhaustive matching (the sequences
 of a scene meet only across walks), the known camera and :data:`~c2f.data.reconstruct.
 SMALL_IMAGE_MIN_INLIERS`.
+
+One COLMAP thread by default (:data:`DETERMINISTIC_THREADS`): with a fixed seed the check then
+gives the same numbers run after run. With more threads it is faster but not repeatable, and on
+a marginal scene not even its verdict is: tiny's courtyard_b, seed 0, measured five times on one
+machine: 0.51 % and 0.51 % of the extent on one thread; 2.77 %, 0.55 % and 0.73 % on two.
 """
 
 from __future__ import annotations
@@ -37,13 +42,18 @@ from c2f.geometry import orientation_error_deg
 MIN_REGISTERED = 0.8
 #: The largest median camera-centre error, as a share of the scene's extent.
 MAX_MEDIAN_ERROR = 0.02
+#: COLMAP's threads unless told otherwise: one, the only count whose result repeats exactly.
+DETERMINISTIC_THREADS = 1
 #: The frames of a scene in the 7-Scenes layout, relative to the scene's folder.
 FRAME_PATTERN = "*/*.color.png"
 
 
-def check_scene(data_root, scene: str, work_dir, seed: int = 0, num_threads: int = -1, log=None) -> dict:
+def check_scene(
+    data_root, scene: str, work_dir, seed: int = 0, num_threads: int = DETERMINISTIC_THREADS, log=None
+) -> dict:
     """Reconstruct one rendered scene of ``data_root`` (a synthetic render) in ``work_dir`` and
-    compare it to the ground truth; returns the scene's row (see :func:`format_sfm_check`)."""
+    compare it to the ground truth; returns the scene's row (see :func:`format_sfm_check`).
+    ``num_threads``: COLMAP's (-1: every core, faster but not repeatable)."""
     data_root = Path(data_root)
     described = {entry["name"]: entry for entry in json.loads((data_root / "scenes.json").read_text())["scenes"]}
     if scene not in described:
@@ -93,7 +103,9 @@ def check_scene(data_root, scene: str, work_dir, seed: int = 0, num_threads: int
     }
 
 
-def sfm_check(preset: str = "tiny", seed: int = 0, scenes=None, num_threads: int = -1, log=print) -> dict:
+def sfm_check(
+    preset: str = "tiny", seed: int = 0, scenes=None, num_threads: int = DETERMINISTIC_THREADS, log=print
+) -> dict:
     """:func:`check_scene` for every scene (or those named in ``scenes``) of a preset's render
     (rendered into the cache if needed); COLMAP's files go to a temporary folder."""
     names = [scene_name(kind, index) for index, kind in enumerate(resolve_settings(preset)["scenes"])]
@@ -110,6 +122,7 @@ def sfm_check(preset: str = "tiny", seed: int = 0, scenes=None, num_threads: int
     return {
         "preset": preset,
         "seed": seed,
+        "num_threads": num_threads,
         "renderer_version": RENDERER_VERSION,
         "min_registered": MIN_REGISTERED,
         "max_median_error_of_extent": MAX_MEDIAN_ERROR,
