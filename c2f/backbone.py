@@ -16,8 +16,14 @@ Deviations from ``efficientnet_pytorch`` (same weights, same outputs at 224x224)
 - "SAME" padding from the size of each input (:func:`same_padding`), not fixed for 224.
 - Lite0 (:data:`ARCHITECTURES`): the mobile variant, no squeeze-excitation, ReLU6, and its own
   input normalisation, reached from ImageNet-normalised input (:class:`InputRenormalisation`).
+- A frozen beginning (the stem and the first blocks, every parameter frozen and in eval mode, as
+  training's ``freeze`` leaves them) runs, while the backbone trains, as a copy with its
+  BatchNorms folded into the convolutions, channels-last, under ``no_grad``
+  (:meth:`EfficientNetBackbone.frozen_prefix`): the same function up to float rounding (the
+  endpoints within 2e-5 of their largest value, tested), and fewer passes over the largest maps.
 """
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -220,6 +226,36 @@ class MBConvBlock(nn.Module):
         return x
 
 
+def fold_batch_norm(conv: nn.Conv2d, batch_norm: nn.BatchNorm2d) -> None:
+    """Fold eval-mode ``batch_norm`` into ``conv`` in place (``conv`` gains a bias).
+
+    Eval-mode BatchNorm is a fixed per-channel affine map: ``bn(conv(x)) = conv'(x)`` with
+    ``w' = w·γ/σ``, ``b' = (b - μ)·γ/σ + β``.
+    """
+    with torch.no_grad():
+        scale = batch_norm.weight / torch.sqrt(batch_norm.running_var + batch_norm.eps)
+        bias = conv.bias if conv.bias is not None else torch.zeros_like(batch_norm.running_mean)
+        conv.weight.copy_(conv.weight * scale.reshape(-1, 1, 1, 1))
+        folded_bias = (bias - batch_norm.running_mean) * scale + batch_norm.bias
+    conv.bias = nn.Parameter(folded_bias, requires_grad=False)
+
+
+def fold_backbone_batch_norms(trunk: nn.Module, blocks=None) -> int:
+    """Fold every (convolution, BatchNorm) pair of the stem and of ``blocks`` (default: all of
+    ``trunk``'s) in place; returns how many. Each folded BatchNorm becomes ``nn.Identity``, so
+    the forward code is unchanged."""
+    pairs = [(trunk, "_conv_stem", "_bn0")]
+    for block in trunk._blocks if blocks is None else blocks:
+        if hasattr(block, "_expand_conv"):
+            pairs.append((block, "_expand_conv", "_bn0"))
+        pairs.append((block, "_depthwise_conv", "_bn1"))
+        pairs.append((block, "_project_conv", "_bn2"))
+    for owner, conv_name, bn_name in pairs:
+        fold_batch_norm(getattr(owner, conv_name), getattr(owner, bn_name))
+        setattr(owner, bn_name, nn.Identity())
+    return len(pairs)
+
+
 class InputRenormalisation(nn.Module):
     """Turn an ImageNet-normalised image into the normalisation a network was trained with.
 
@@ -296,12 +332,78 @@ class EfficientNetBackbone(_EfficientNetTrunk):
 
     def forward(self, images):
         features = {}
-        x = self.stem(images)
+        prefix, start = self.frozen_prefix() if self.training else (None, 0)
+        if prefix is None:
+            x = self.stem(images)
+        else:
+            with torch.no_grad():
+                x = prefix(images.contiguous(memory_format=torch.channels_last))
         for index, block in enumerate(self._blocks):
+            if index < start:
+                continue
             x = block(x)
             if index in self._tap_blocks:
                 features[self._tap_blocks[index]] = x
         return {name: features[name] for name in self.endpoints}
+
+    def frozen_prefix(self):
+        """(folded copy, number of blocks it covers) of the frozen beginning, or (None, 0).
+
+        The beginning is the stem and the leading blocks up to the first endpoint's block whose
+        parameters are all frozen and whose modules are all in eval mode. The copy is made again
+        whenever one of their tensors was changed in place, replaced or moved (a loaded state
+        dict, ``.to()``), so it never runs stale weights; it is kept outside the module tree, so
+        state dicts and ``.to()`` never see it.
+        """
+        leading = [self.input_renormalisation, self._conv_stem, self._bn0]
+        if not _is_frozen(leading):
+            return None, 0
+        count = 0
+        while count < min(self._tap_blocks) and _is_frozen([self._blocks[count]]):
+            count += 1
+        if count == 0:
+            return None, 0
+        parts = leading + list(self._blocks[:count])
+        key = tuple((t.data_ptr(), t._version, t.device) for m in parts for t in (*m.parameters(), *m.buffers()))
+        cached = self.__dict__.get("_frozen_prefix_cache")
+        if cached is None or cached[0] != key:
+            prefix = _FrozenPrefix(self, count)
+            self.__dict__["_frozen_prefix_cache"] = (key, prefix)
+        return self.__dict__["_frozen_prefix_cache"][1], count
+
+
+def _is_frozen(modules) -> bool:
+    """Every parameter frozen and every module that holds parameters in eval mode: what ``freeze``
+    and ``frozen_modules_to_eval`` leave (a module without parameters, an activation or the input
+    renormalisation, computes the same in either mode)."""
+    return all(
+        not any(p.requires_grad for p in m.parameters())
+        and not any(sub.training for sub in m.modules() if next(sub.parameters(), None) is not None)
+        for m in modules
+    )
+
+
+class _FrozenPrefix(nn.Module):
+    """The stem and the first ``count`` blocks of a trunk, BatchNorms folded, channels-last."""
+
+    def __init__(self, trunk, count):
+        super().__init__()
+        self.input_renormalisation = copy.deepcopy(trunk.input_renormalisation)
+        self._conv_stem = copy.deepcopy(trunk._conv_stem)
+        self._bn0 = copy.deepcopy(trunk._bn0)
+        self._activation = copy.deepcopy(trunk._activation)
+        self._blocks = copy.deepcopy(trunk._blocks[:count])
+        fold_backbone_batch_norms(self)
+        for module in self.modules():
+            if isinstance(module, nn.ReLU6):
+                module.inplace = True  # no autograd here: the activation need not keep its input
+        self.to(memory_format=torch.channels_last).eval().requires_grad_(False)
+
+    def forward(self, images):
+        x = self._activation(self._bn0(self._conv_stem(self.input_renormalisation(images))))
+        for block in self._blocks:
+            x = block(x)
+        return x
 
 
 class EfficientNetClassifier(_EfficientNetTrunk):

@@ -94,7 +94,8 @@ def make_checkpoint(
     model_config["pretrained_backbone"] = False  # the weights are in the checkpoint
     checkpoint = {
         "format": FORMAT,
-        "model": {key: value.detach().cpu() for key, value in model.state_dict().items()},
+        # contiguous: a model trained channels-last saves the layout every reader expects
+        "model": {key: value.detach().cpu().contiguous() for key, value in model.state_dict().items()},
         "model_config": model_config,
         "scene_names": scene_names,
         "clustering": getattr(model, "clustering", "ours"),

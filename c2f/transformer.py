@@ -16,6 +16,11 @@ Deviations from the authors' code (none changes the outputs for the same weights
   names of ``nn.MultiheadAttention``, so their weights load unchanged.
 - Attention weights only when asked for, as an extra product beside the fused kernel (outputs
   bit-identical), taken before attention dropout (``nn.MultiheadAttention``: after).
+- Dropout (:func:`dropout`) draws its mask from 16 random bits per element on the CPU, about
+  four times cheaper than ``torch.bernoulli_`` there; a weight is kept with probability
+  ``round(keep·2^16) / 2^16`` (within 2^-17 of ``1 - p``) and scaled by its inverse. Other
+  devices use ``F.dropout``. Attention dropout in training then runs softmax, mask and product
+  as three operations (what ``F.scaled_dot_product_attention`` does on the CPU with dropout).
 - No padding masks (theirs are all False for equal-sized images); module names say what they are
   (``cross_attn``, ``self_attn_norm``, ...: ``c2f.official`` maps the keys); the 2-D learned
   positional encoding lives here, not in the backbone wrapper.
@@ -28,6 +33,36 @@ from torch import nn
 from torch.nn import functional as F
 
 ATTENTION_MODES = (None, "mean", "per_head")
+# dropout's mask: each element kept when a random 16-bit integer is below round(keep * 2^16)
+MASK_LEVELS = 1 << 16
+
+
+def dropout(x, p: float, training: bool):
+    """``F.dropout(x, p, training)``: each element zeroed with probability p, the rest scaled by
+    1 / keep, so the expectation is unchanged (see the module docstring for the CPU mask)."""
+    if not training or p == 0:
+        return x
+    if x.device.type != "cpu" or p >= 1:
+        return F.dropout(x, p, training)
+    kept_levels = round((1 - p) * MASK_LEVELS)
+    # four 16-bit draws from each 64-bit one: the generator's cost, not bernoulli_'s, sets the time
+    words = torch.empty((x.numel() + 3) // 4, dtype=torch.int64).random_(-(2**63), 2**63 - 1)
+    kept = words.view(torch.int16)[: x.numel()].view(x.shape) < kept_levels - MASK_LEVELS // 2
+    return x * (kept.to(x.dtype) * (MASK_LEVELS / kept_levels))
+
+
+class Dropout(nn.Module):
+    """``nn.Dropout`` on :func:`dropout` (no parameters: state dicts are unchanged)."""
+
+    def __init__(self, p: float):
+        super().__init__()
+        self.p = p
+
+    def forward(self, x):
+        return dropout(x, self.p, self.training)
+
+    def extra_repr(self):
+        return f"p={self.p}"
 
 
 def with_pos_embed(tensor, pos):
@@ -114,7 +149,11 @@ class MultiHeadAttention(nn.Module):
             k = F.linear(key, self.in_proj_weight[d : 2 * d], self.in_proj_bias[d : 2 * d])
         v = F.linear(value, self.in_proj_weight[2 * d :], self.in_proj_bias[2 * d :])
         q, k, v = self._split_heads(q), self._split_heads(k), self._split_heads(v)
-        attended = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        if self.training and self.dropout > 0:
+            weights = torch.softmax(q @ k.transpose(-2, -1) / math.sqrt(q.shape[-1]), dim=-1)
+            attended = dropout(weights, self.dropout, True) @ v
+        else:
+            attended = F.scaled_dot_product_attention(q, k, v)
         batch, _, length, _ = attended.shape
         output = self.out_proj(attended.transpose(1, 2).reshape(batch, length, self.d_model))
         weights = None
@@ -132,7 +171,7 @@ class FeedForward(nn.Module):
     def __init__(self, d_model, hidden, dropout):
         super().__init__()
         self.linear1 = nn.Linear(d_model, hidden)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
         self.linear2 = nn.Linear(hidden, d_model)
 
     def forward(self, x):
@@ -146,10 +185,10 @@ class EncoderLayer(nn.Module):
         super().__init__()
         self.self_attn = MultiHeadAttention(d_model, heads, attention_dropout)
         self.self_attn_norm = nn.LayerNorm(d_model)
-        self.self_attn_dropout = nn.Dropout(dropout)
+        self.self_attn_dropout = Dropout(dropout)
         self.feedforward = FeedForward(d_model, feedforward, dropout)
         self.feedforward_norm = nn.LayerNorm(d_model)
-        self.feedforward_dropout = nn.Dropout(dropout)
+        self.feedforward_dropout = Dropout(dropout)
 
     def forward(self, src, pos, attention=None):
         x = self.self_attn_norm(src)
@@ -167,13 +206,13 @@ class DecoderLayer(nn.Module):
         super().__init__()
         self.self_attn = MultiHeadAttention(d_model, heads, attention_dropout)
         self.self_attn_norm = nn.LayerNorm(d_model)
-        self.self_attn_dropout = nn.Dropout(dropout)
+        self.self_attn_dropout = Dropout(dropout)
         self.cross_attn = MultiHeadAttention(d_model, heads, attention_dropout)
         self.cross_attn_norm = nn.LayerNorm(d_model)
-        self.cross_attn_dropout = nn.Dropout(dropout)
+        self.cross_attn_dropout = Dropout(dropout)
         self.feedforward = FeedForward(d_model, feedforward, dropout)
         self.feedforward_norm = nn.LayerNorm(d_model)
-        self.feedforward_dropout = nn.Dropout(dropout)
+        self.feedforward_dropout = Dropout(dropout)
 
     def forward(self, tgt, memory, pos, query_pos, attention=None):
         x = self.self_attn_norm(tgt)

@@ -357,3 +357,64 @@ def test_round_trip_through_a_file(tmp_path):
     loaded = build_backbone("efficientnet-b0", pretrained=str(path))
     for key, value in loaded.state_dict().items():
         assert torch.equal(value, source.state_dict()[key])
+
+
+def _frozen_like_tiny():
+    """The pretrained Lite0 backbone frozen as the tiny preset freezes it (stem and blocks 0-2),
+    in training mode: real BatchNorm statistics, so that folding them changes every weight."""
+    from c2f.engine.optim import freeze, frozen_modules_to_eval
+
+    torch.manual_seed(0)
+    model = backbone.build_backbone("efficientnet-lite0", pretrained=True)
+    freeze(model, ["_conv_stem.*", "_bn0.*", "_blocks.0.*", "_blocks.1.*", "_blocks.2.*"])
+    model.train()
+    frozen_modules_to_eval(model)
+    return model
+
+
+def _without_prefix(model, images):
+    x = model.stem(images)
+    features = {}
+    for index, block in enumerate(model._blocks):
+        x = block(x)
+        if index in model._tap_blocks:
+            features[model._tap_blocks[index]] = x
+    return features
+
+
+def test_a_frozen_beginning_runs_folded_with_the_same_outputs_and_gradients():
+    model = _frozen_like_tiny()
+    prefix, count = model.frozen_prefix()
+    assert count == 3 and not any(isinstance(m, torch.nn.BatchNorm2d) for m in prefix.modules())
+    images = torch.randn(4, 3, 64, 80, generator=torch.Generator().manual_seed(1))
+    torch.manual_seed(2)  # the same drop-connect draws in the trained blocks
+    folded = model(images)
+    torch.manual_seed(2)
+    plain = _without_prefix(model, images)
+    for name in model.endpoints:
+        # float rounding only: measured 5e-6 of the largest value
+        torch.testing.assert_close(folded[name], plain[name], rtol=0, atol=2e-5 * plain[name].abs().max().item())
+    # the trained blocks get their gradients as before; the frozen ones none
+    (folded["reduction_4"].sum() + folded["reduction_3"].sum()).backward()
+    assert model._blocks[3]._project_conv.weight.grad is not None
+    assert all(p.grad is None for p in model._blocks[2].parameters())
+
+
+def test_the_folded_beginning_follows_a_weight_change_and_is_not_used_when_it_trains():
+    model = _frozen_like_tiny()
+    first, _ = model.frozen_prefix()
+    assert model.frozen_prefix()[0] is first  # kept between steps
+    with torch.no_grad():
+        model._blocks[1]._depthwise_conv.weight.mul_(2.0)  # what load_state_dict does: in place
+    second, _ = model.frozen_prefix()
+    assert second is not first
+    images = torch.randn(2, 3, 64, 64, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        expected = model._blocks[2](model._blocks[1](model._blocks[0](model.stem(images))))
+        torch.testing.assert_close(second(images), expected, rtol=0, atol=2e-5 * expected.abs().max().item())
+    model._blocks[2].train()  # block 2 in training mode (its BatchNorm would update): not frozen
+    assert model.frozen_prefix()[1] == 2
+    model._conv_stem.weight.requires_grad_(True)  # a trained stem: nothing to fold
+    assert model.frozen_prefix() == (None, 0)
+    model.eval()  # evaluation runs the model as it is
+    assert model(images).keys() == _without_prefix(model, images).keys()

@@ -1,8 +1,11 @@
 """Training in several processes (gloo on CPU): what DDP must preserve, and what must not hang.
 
 The yardstick is the size of an update: how far one process's run moves the weights from where
-they started. Two processes at the same global batch must land 100× closer to the one-process
-run than that, and a run that does not average gradients (the test of the test) must not.
+they started. Two processes at the same global batch must land 25× closer to the one-process
+run than that, and a run that does not average gradients (the test of the test) must not. (Not
+closer: training runs channels-last, whose oneDNN convolutions round a batch of 2 differently
+from a batch of 4, and eight steps grow that to 1.4 % of the update, measured; contiguous it
+was under 1 %. The run without averaging lands 75 % of an update away.)
 BatchNorm statistics are frozen in these runs (``*._bn*``): with them training, each process
 would normalise by its own share of the batch, a genuine difference between 1 and 2 processes.
 """
@@ -23,6 +26,7 @@ from c2f.errors import C2FError
 from c2f.train import apply_overrides, load_preset, read_metrics, start_run, train
 
 SCRIPT = REPO_ROOT / "tests" / "distributed_run.py"
+CLOSER = 25  # how many times closer to one process than an update (module docstring)
 STEPS_PER_EPOCH = 4  # 16 training rows of the mini data, global batch 4
 SETTINGS = tiny_overrides(
     batch_size=4,
@@ -85,11 +89,11 @@ def one_process(mini_data, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_two_processes_land_a_hundred_times_closer_to_one_process_than_an_update(mini_data, one_process, tmp_path):
+def test_two_processes_land_twenty_five_times_closer_to_one_process_than_an_update(mini_data, one_process, tmp_path):
     result = launch(mini_data, tmp_path / "two", "--val", mini_data / "test.csv", "--settings", *SETTINGS, processes=2)
     assert result.returncode == 0, result.stderr[-3000:]
     gap = distance(weights(tmp_path / "two" / "last.pt"), one_process["final"])
-    assert gap < one_process["update"] / 100, (gap, one_process["update"])
+    assert gap < one_process["update"] / CLOSER, (gap, one_process["update"])
     # the log: written once per step, by rank 0, with the loss of the whole global batch
     losses = logged_losses(tmp_path / "two")
     assert sorted(losses) == list(range(1, 2 * STEPS_PER_EPOCH + 1))
@@ -109,7 +113,7 @@ def test_the_closeness_test_fails_a_run_without_gradient_averaging(mini_data, on
     result = launch(mini_data, tmp_path / "broken", "--no-averaging", "--settings", *SETTINGS, processes=2)
     assert result.returncode == 0, result.stderr[-3000:]
     gap = distance(weights(tmp_path / "broken" / "last.pt"), one_process["final"])
-    assert gap > one_process["update"] / 100, (gap, one_process["update"])  # the test above would fail it
+    assert gap > one_process["update"] / CLOSER, (gap, one_process["update"])  # the test above would fail it
 
 
 @pytest.mark.slow
@@ -132,7 +136,7 @@ def test_resuming_on_two_nodes_continues_a_one_process_run_exactly(mini_data, on
         assert node.returncode == 0, err.decode()[-3000:]
     assert not node1.exists()  # only rank 0 touches the run folder
     gap = distance(weights(node0 / "last.pt"), one_process["final"])
-    assert gap < one_process["update"] / 100, (gap, one_process["update"])
+    assert gap < one_process["update"] / CLOSER, (gap, one_process["update"])
     checkpoint = read_checkpoint(node0 / "last.pt")["resume"]
     assert (checkpoint["world_size"], checkpoint["global_batch"], checkpoint["step"]) == (2, 4, 2 * STEPS_PER_EPOCH)
     assert sorted(logged_losses(node0)) == list(range(1, 2 * STEPS_PER_EPOCH + 1))  # no step twice, none lost

@@ -6,10 +6,11 @@ import torch
 from conftest import model_with_batch_statistics
 from torch import nn
 
+from c2f.backbone import fold_backbone_batch_norms, fold_batch_norm
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import read_labels
 from c2f.data.synthetic import ensure_rendered
-from c2f.deploy.inference import PreparedModel, fold_backbone_batch_norms, fold_batch_norm, prepare_for_inference
+from c2f.deploy.inference import PreparedModel, prepare_for_inference
 from c2f.engine.devices import bf16_supported
 from c2f.model import C2FMSTransformer
 from c2f.predictor import Predictor

@@ -494,3 +494,54 @@ def test_training_puts_back_the_global_flags_it_turned(mini_data, tmp_path, monk
     assert during and all(enabled and workspace for enabled, workspace in during)  # the run had them on
     assert not torch.are_deterministic_algorithms_enabled()  # ... and the caller has them off again
     assert "CUBLAS_WORKSPACE_CONFIG" not in os.environ
+
+
+def test_channels_last_training_gives_the_contiguous_layouts_loss_and_gradients():
+    """TrainingModule runs the model channels-last (oneDNN's native layout: faster, not bit for
+    bit): one training step's loss and every gradient agree with the contiguous model's."""
+    import copy
+
+    from c2f.engine.run import TrainingModule
+    from c2f.loss import C2FLoss
+    from c2f.model import C2FMSTransformer, ModelConfig
+
+    torch.manual_seed(0)
+    config = ModelConfig(num_scenes=2, d_model=32, position_clusters=0, orientation_clusters=0, dropout=0.0)
+    contiguous = C2FMSTransformer(config).train()
+    channels_last = copy.deepcopy(contiguous)
+    module = TrainingModule(channels_last, C2FLoss()).train()
+    assert channels_last.backbone._conv_stem.weight.is_contiguous(memory_format=torch.channels_last)
+    generator = torch.Generator().manual_seed(1)
+    batch = {
+        "image": torch.randn(4, 3, 64, 80, generator=generator),
+        "scene": torch.tensor([0, 1, 1, 0]),
+        "pose": torch.cat(
+            [
+                torch.randn(4, 3, generator=generator),
+                torch.nn.functional.normalize(torch.randn(4, 4, generator=generator)),
+            ],
+            1,
+        ),
+    }
+    torch.manual_seed(2)  # the same drop-connect draws in both
+    expected = C2FLoss()(contiguous(batch["image"], scene=batch["scene"]), batch["pose"], batch["scene"])
+    torch.manual_seed(2)
+    _, got = module(batch)
+    torch.testing.assert_close(got["total"], expected["total"], rtol=1e-5, atol=1e-6)
+    expected["total"].backward()
+    got["total"].backward()
+    pairs = list(zip(contiguous.named_parameters(), channels_last.parameters(), strict=True))
+    # gradients that vanish in exact arithmetic (a BatchNorm's bias before another BatchNorm) are
+    # float noise in both layouts: an absolute floor at 1e-5 of the largest gradient anywhere
+    floor = 1e-5 * max(want.grad.abs().max().item() for (_, want), _ in pairs if want.grad is not None)
+    for (name, want), have in pairs:
+        if want.grad is None:
+            assert have.grad is None, name
+            continue
+        atol = floor + 1e-4 * want.grad.abs().max().item()
+        torch.testing.assert_close(have.grad, want.grad, rtol=0, atol=atol, msg=name)
+    # and the checkpoint stores the weights contiguous, as every reader expects
+    from c2f.checkpoint import make_checkpoint
+
+    weights = make_checkpoint(channels_last, ["a", "b"])["model"]
+    assert all(tensor.is_contiguous() for tensor in weights.values())

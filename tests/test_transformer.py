@@ -220,3 +220,40 @@ def test_bad_settings_raise():
         MultiHeadAttention(30, 4)
     with pytest.raises(ValueError, match="attention"):
         small_transformer()(*inputs(), attention="max")
+
+
+def test_cpu_dropout_keeps_each_element_with_its_stated_probability_and_scales_by_its_inverse():
+    from c2f.transformer import MASK_LEVELS, dropout
+
+    torch.manual_seed(0)
+    x = torch.rand(400, 1000) + 0.5  # no zeros of its own
+    for p in (0.1, 0.3, 0.5):
+        kept_levels = round((1 - p) * MASK_LEVELS)
+        keep = kept_levels / MASK_LEVELS
+        assert abs(keep - (1 - p)) <= 0.5 / MASK_LEVELS
+        y = dropout(x, p, True)
+        kept = y != 0
+        # the survivors are the input times 1 / keep, exactly as F.dropout scales them
+        torch.testing.assert_close(y[kept], x[kept] * (MASK_LEVELS / kept_levels), rtol=1e-6, atol=0)
+        # the kept share within 5 standard deviations of a binomial's of 400,000 draws
+        share = kept.double().mean().item()
+        assert abs(share - keep) < 5 * (keep * (1 - keep) / x.numel()) ** 0.5, (p, share)
+        # each row and each column drops on its own: no lane of the 64-bit draws is stuck
+        for lane in range(4):
+            lane_share = kept.reshape(-1, 4)[:, lane].double().mean().item()
+            assert abs(lane_share - keep) < 5 * (keep * (1 - keep) / (x.numel() / 4)) ** 0.5, (p, lane, lane_share)
+
+
+def test_cpu_dropout_repeats_with_the_seed_and_sends_gradients_through_the_kept_elements_only():
+    from c2f.transformer import dropout
+
+    x = (torch.rand(64, 33) + 0.5).requires_grad_()  # a size that is not a multiple of four
+    torch.manual_seed(3)
+    first = dropout(x, 0.25, True)
+    torch.manual_seed(3)
+    second = dropout(x, 0.25, True)
+    assert torch.equal(first, second)
+    first.sum().backward()
+    torch.testing.assert_close(x.grad, first.detach() / x.detach(), rtol=1e-5, atol=1e-6)
+    assert torch.equal(dropout(x, 0.25, False), x) and torch.equal(dropout(x, 0.0, True), x)
+    assert torch.equal(dropout(x, 1.0, True), torch.zeros_like(x))

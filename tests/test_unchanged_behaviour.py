@@ -1,5 +1,8 @@
 """What a re-layout of the code must not change: the weights after one deterministic epoch of
-the tiny preset, recorded in ``tests/data/one_epoch_weights.json`` before the move (issue 25).
+the tiny preset, recorded in ``tests/data/one_epoch_weights.json`` before the move (issue 25),
+and re-recorded once since, for a deliberate change: issue 26's CPU dropout masks (other random
+draws, so another epoch; the weights' norms moved by a median 0.05 %), channels-last training
+and the folded frozen beginning of the backbone.
 
 The data are made here from a seeded random generator and written as PNG files, not rendered,
 so that a deliberate change of the renderer does not touch the recording; what it pins is the
@@ -73,7 +76,7 @@ def summary(weights: dict) -> dict:
     }
 
 
-def test_one_deterministic_epoch_gives_the_weights_recorded_before_the_move(tmp_path):
+def test_one_deterministic_epoch_gives_the_recorded_weights(tmp_path):
     by_cpu = json.loads(RECORDING.read_text())["by_cpu"]
     if CPU not in by_cpu:
         pytest.skip(f"no behaviour recording for CPU family {CPU} (add one: python {Path(__file__).name} --record)")

@@ -26,6 +26,7 @@ from c2f.study.accuracy import run_accuracy
 from c2f.study.accuracy_report import format_accuracy
 from c2f.study.runtimes import QUICK_RUNTIMES, format_runtimes, reference_set, runtime_study
 from c2f.study.sfm_check import DETERMINISTIC_THREADS, format_sfm_check, sfm_check
+from c2f.study.side_by_side import compare_training_speed, format_side_by_side
 from c2f.study.train_profile import format_profile, profile_training
 from c2f.train import train
 
@@ -150,6 +151,11 @@ def run_bench(args) -> None:
             args.preset or "bench", scenes=args.scenes, num_threads=args.threads or DETERMINISTIC_THREADS, log=print
         )
         print(format_sfm_check(study))
+        if args.out:
+            write_json(args.out, study, indent=2)
+    elif args.preset and args.against:
+        study = compare_training_speed(args.preset, args.against, rounds=args.rounds, overrides=args.set)
+        print(format_side_by_side(study))
         if args.out:
             write_json(args.out, study, indent=2)
     elif args.preset:

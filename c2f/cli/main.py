@@ -207,6 +207,20 @@ def _add_bench(commands) -> None:
     )
     parser.add_argument("--scenes", nargs="+", metavar="SCENE", help="sfm: only these scenes (default: all)")
     parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="train --preset: whole training runs of the preset by this checkout and by git revision REV, taking "
+        "turns, each in its own process; images/s and their ratio (c2f.study.side_by_side)",
+    )
+    parser.add_argument("--rounds", type=positive_int, default=2, help="train --against: turns each (default 2)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="train --against: a setting for both versions' runs (e.g. max_steps=200)",
+    )
+    parser.add_argument(
         "--threads",
         type=positive_int,
         help="torch threads (default: torch's choice); sfm: COLMAP's threads (default 1, the repeatable count)",

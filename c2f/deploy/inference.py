@@ -25,6 +25,7 @@ import copy
 import torch
 from torch import nn
 
+from c2f.backbone import fold_backbone_batch_norms
 from c2f.model import C2FMSTransformer
 
 # Parts of C2FMSTransformer stored in the reduced dtype; everything else stays fp32. (The scene
@@ -93,33 +94,6 @@ def _autocast(device, dtype):
     """Autocast to ``dtype``; when None, nothing (not a disabled autocast, which would switch off
     a caller's own autocast)."""
     return contextlib.nullcontext() if dtype is None else torch.autocast(device.type, dtype=dtype)
-
-
-def fold_batch_norm(conv: nn.Conv2d, batch_norm: nn.BatchNorm2d) -> None:
-    """Fold eval-mode ``batch_norm`` into ``conv`` in place (``conv`` gains a bias)."""
-    with torch.no_grad():
-        scale = batch_norm.weight / torch.sqrt(batch_norm.running_var + batch_norm.eps)
-        bias = conv.bias if conv.bias is not None else torch.zeros_like(batch_norm.running_mean)
-        conv.weight.copy_(conv.weight * scale.reshape(-1, 1, 1, 1))
-        folded_bias = (bias - batch_norm.running_mean) * scale + batch_norm.bias
-    conv.bias = nn.Parameter(folded_bias, requires_grad=False)
-
-
-def fold_backbone_batch_norms(backbone: nn.Module) -> int:
-    """Fold every (convolution, BatchNorm) pair of our EfficientNet backbone; returns how many.
-
-    Each folded BatchNorm is replaced by ``nn.Identity`` so the forward code is unchanged.
-    """
-    pairs = [(backbone, "_conv_stem", "_bn0")]
-    for block in backbone._blocks:
-        if hasattr(block, "_expand_conv"):
-            pairs.append((block, "_expand_conv", "_bn0"))
-        pairs.append((block, "_depthwise_conv", "_bn1"))
-        pairs.append((block, "_project_conv", "_bn2"))
-    for owner, conv_name, bn_name in pairs:
-        fold_batch_norm(getattr(owner, conv_name), getattr(owner, bn_name))
-        setattr(owner, bn_name, nn.Identity())
-    return len(pairs)
 
 
 def prepare_for_inference(

@@ -27,7 +27,7 @@ from c2f.config import RUNTIME_FIELDS, TrainConfig
 from c2f.data.dataset import PoseDataset
 from c2f.data.labels import describe_dropped, read_labels
 from c2f.data.sampling import EpochSampler, SeededItems
-from c2f.engine.devices import bf16_supported
+from c2f.engine.devices import bf16_supported, keep_freed_memory
 from c2f.engine.initialise import initialise_from, read_init_checkpoint, starting_point_note
 from c2f.engine.optim import freeze, make_optimizer, make_scheduler
 from c2f.engine.processes import (
@@ -48,16 +48,20 @@ class TrainingModule(nn.Module):
     """Model and loss in one module, so that DDP averages the gradients of ``s_x``, ``s_q`` too.
 
     ``autocast``: the dtype the model runs in under autocast (None: fp32); the loss is always
-    computed in fp32 on the model's outputs cast back.
+    computed in fp32 on the model's outputs cast back. The model's convolutions and the images
+    are kept channels-last, the layout oneDNN's (and cuDNN's) convolutions run in natively: the
+    tiny step's forward and backward took a quarter less time on a 2-core CPU (README, "Speed").
+    Checkpoints store the weights contiguous as usual (:func:`c2f.checkpoint.make_checkpoint`).
     """
 
     def __init__(self, model: nn.Module, criterion: nn.Module, autocast: torch.dtype | None = None):
         super().__init__()
         self.model, self.criterion, self.autocast = model, criterion, autocast
+        self.model.to(memory_format=torch.channels_last)
 
     def forward(self, batch: dict) -> tuple[dict, dict]:
         clusters = {key: batch[key] for key in ("position_cluster", "orientation_cluster") if key in batch}
-        images = batch["image"]
+        images = batch["image"].contiguous(memory_format=torch.channels_last)
         region = torch.autocast(images.device.type, self.autocast) if self.autocast else contextlib.nullcontext()
         with region:
             outputs = self.model(images, scene=batch["scene"], **clusters)
@@ -116,6 +120,8 @@ def start_run(config: TrainConfig, data_root, labels_path, out_dir, resume: bool
     rank, world_size, local_rank = distributed()
     _check_global_batch(config, world_size)  # before any process waits for the others
     device = init_distributed(world_size, local_rank, config.dist_timeout_s)
+    if device.type == "cpu":
+        keep_freed_memory()
     log = log if rank == 0 and log is not None else (lambda *_: None)
     out_dir = Path(out_dir)
     # what the run starts from, read once on rank 0 and broadcast once: its checkpoint or init_from
