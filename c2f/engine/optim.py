@@ -57,10 +57,11 @@ def make_optimizer(modules, config) -> torch.optim.Adam:
     """Adam over the trainable parameters of ``modules`` (the model and the loss, whose s_x and
     s_q learn too) with ``config``'s lr, betas, eps and weight decay.
 
-    ``foreach``: one multi-tensor kernel per operation instead of a Python loop over the tensors
-    (torch's default on CUDA, not on the CPU): the same numbers bit for bit, and on the tiny
-    model's ~260 tensors the step about twice as fast on a CPU (``fused`` would be faster still
-    but rounds differently)."""
+    ``fused``: one kernel for the whole update of all tensors instead of a Python loop over the
+    tensors (torch's default on the CPU) or one multi-tensor kernel per operation (``foreach``,
+    its default on CUDA). On the tiny model's ~260 tensors the CPU step took 15.7 ms as a loop,
+    8.3 ms foreach (bit for bit the loop's numbers) and 3.3 ms fused (one thread), which rounds
+    differently: within a few float32 ulps of the loop's steps (tested)."""
     parameters = [p for module in modules for p in module.parameters() if p.requires_grad]
     return torch.optim.Adam(
         parameters,
@@ -68,7 +69,7 @@ def make_optimizer(modules, config) -> torch.optim.Adam:
         betas=tuple(config.adam_betas),
         eps=config.adam_eps,
         weight_decay=config.weight_decay,
-        foreach=True,
+        fused=True,
     )
 
 
