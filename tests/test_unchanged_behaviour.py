@@ -1,7 +1,7 @@
 """What a re-layout of the code must not change: the weights after one deterministic epoch of
 the tiny preset, recorded in ``tests/data/one_epoch_weights.json`` before the move (issue 25),
 and re-recorded once since, for deliberate changes: issue 26's CPU dropout masks (other random
-draws, so another epoch; the weights' norms moved by a median 0.05 %), channels-last training
+draws, so another epoch; the weights' norms moved by a median 0.05 %), channels-last training,
 the folded frozen beginning of the backbone and the fused Adam.
 
 The data are made here from a seeded random generator and written as PNG files, not rendered,
