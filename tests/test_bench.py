@@ -15,6 +15,7 @@ from conftest import model_with_batch_statistics
 
 from c2f.engine import devices
 from c2f.engine.devices import bf16_supported
+from c2f.errors import C2FError
 from c2f.study.bench import (
     LATENCY_ROW_FIELDS,
     QUICK_LATENCY,
@@ -178,3 +179,21 @@ def test_a_profiled_step_is_the_sum_of_its_four_timed_parts():
     assert profile["images_per_s"] == pytest.approx(4 / profile["step_s"])
     assert profile["gflop_per_s"] == pytest.approx(profile["step_gflop"] / profile["step_s"])
     assert "loading" in format_profile(profile) and "GFLOP a step" in format_profile(profile)
+
+
+@pytest.mark.slow
+def test_side_by_side_runs_each_version_in_its_own_process_and_takes_the_ratio_round_by_round():
+    from c2f.study.side_by_side import compare_training_speed, format_side_by_side
+
+    small = [f"model.{name}={value}" for name, value in SMALL_MODEL.items()]
+    study = compare_training_speed("tiny", "HEAD", rounds=1, overrides=["max_steps=3", "batch_size=4", *small])
+    before, after = study["runs"]["before"][0], study["runs"]["after"][0]
+    # each process imported its own version's c2f (timed_run checks; else it raises)
+    assert (before["code"], after["code"]) == ("git archive HEAD", "this checkout")
+    for run in (before, after):
+        assert run["steps"] == 3 and run["batch_size"] == 4
+        assert run["images_per_s"] == pytest.approx(2 * 4 / run["seconds"])  # steps 1 -> 3: two steps timed
+    assert study["ratios"] == [pytest.approx(after["images_per_s"] / before["images_per_s"])]
+    assert "median ratio" in format_side_by_side(study)
+    with pytest.raises(C2FError, match="git archive no-such-revision"):
+        compare_training_speed("tiny", "no-such-revision", rounds=1)

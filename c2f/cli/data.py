@@ -38,7 +38,7 @@ def _add_synth(commands) -> None:
     synth.add_argument(
         "--frame-stride",
         type=positive_int,
-        help="keep every N-th pose of a longer walk (default: the preset's; tiny 5)",
+        help="keep every N-th pose of a longer walk (default: the preset's, e.g. tiny 4)",
     )
     synth.add_argument("--no-photometric", action="store_true", help="turn off exposure changes, noise and vignetting")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -6,7 +6,9 @@ turns: a shared or virtual machine drifts by tens of percent between minutes (me
 unchanged step 145-184 ms over four runs). :func:`compare_training_speed` exports ``REV`` with
 ``git archive`` into a temporary folder and then, ``rounds`` times, trains the same preset with
 the same settings once with each version, each in a fresh Python process whose ``import c2f``
-is that version's (checked). A run reports training images per second from its first optimiser
+is that version's (checked). The revision gets a render cache of its own, seeded with a copy of
+this checkout's render of the preset (it re-renders only if its renderer or settings differ).
+A run reports training images per second from its first optimiser
 step to its last: loading, the steps, the epoch-end checkpoints, everything a student waits for
 after start-up. The ratio is taken round by round (new / old), so a slow minute slows both.
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -23,6 +26,8 @@ import tempfile
 from io import BytesIO
 from pathlib import Path
 
+from c2f.config import apply_overrides, load_preset
+from c2f.data.synthetic import ensure_rendered
 from c2f.errors import C2FError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -56,16 +61,19 @@ def export_revision(revision: str, into: Path, repo=REPO_ROOT) -> Path:
     return into
 
 
-def timed_run(tree: Path, preset: str, overrides, out_dir: Path) -> dict:
-    """One training run of ``preset`` by the c2f of ``tree``, in its own process."""
+def timed_run(tree: Path, preset: str, overrides, out_dir: Path, cache: Path | None = None) -> dict:
+    """One training run of ``preset`` by the c2f of ``tree`` (its render cache ``cache``, None:
+    its default), in its own process."""
     environment = {**os.environ, "PYTHONPATH": str(tree)}
+    if cache is not None:
+        environment["C2F_DATA_CACHE"] = str(cache)
     command = [sys.executable, "-c", DRIVER, preset, json.dumps(list(overrides) + ["progress=false"]), str(out_dir)]
     result = subprocess.run(command, capture_output=True, text=True, cwd=tree, env=environment)
     if result.returncode:
         raise C2FError(f"training {preset} with the c2f of {tree}: {result.stderr.strip().splitlines()[-1:]}")
     report = json.loads(result.stdout.strip().splitlines()[-1])
-    if not Path(report["c2f"]).resolve().is_relative_to(tree.resolve()):
-        raise C2FError(f"the run meant for {tree} imported c2f from {report['c2f']}")
+    if not Path(report.pop("c2f")).resolve().is_relative_to(tree.resolve()):
+        raise C2FError(f"the run meant for {tree} imported another c2f")
     report["images_per_s"] = (report["steps"] - 1) * report["batch_size"] / report["seconds"]
     return report
 
@@ -74,13 +82,19 @@ def compare_training_speed(preset: str, against: str, rounds: int = 2, overrides
     """Images/s of ``preset`` with this checkout and with ``against``, alternating (module docstring)."""
     if rounds < 1:
         raise C2FError(f"rounds: at least 1, got {rounds}")
+    config = apply_overrides(load_preset(preset), list(overrides))
+    render = ensure_rendered(config.synthetic, seed=config.seed)
     runs = {"before": [], "after": []}
     with tempfile.TemporaryDirectory(prefix="c2f-side-by-side-") as work:
         trees = {"before": export_revision(against, Path(work) / "before"), "after": REPO_ROOT}
+        caches = {"before": Path(work) / "cache", "after": None}
+        shutil.copytree(render, caches["before"] / render.name)  # a copy: the revision may re-render it
         for round_index in range(rounds):
             for version in ("before", "after"):
                 out = Path(work) / f"run-{version}-{round_index}"
-                runs[version].append(timed_run(trees[version], preset, overrides, out))
+                run = timed_run(trees[version], preset, overrides, out, caches[version])
+                code = f"git archive {against}" if version == "before" else "this checkout"
+                runs[version].append({"code": code, **run})
                 if log is not None:
                     log(f"round {round_index + 1}, {version}: {runs[version][-1]['images_per_s']:.1f} images/s")
     ratios = [after["images_per_s"] / before["images_per_s"] for before, after in zip(*runs.values(), strict=True)]
