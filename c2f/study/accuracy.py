@@ -10,12 +10,18 @@ sequences held out), with the same seeds and the same recipe (``c2f/presets/benc
   for the same epochs, so all of them together see as many images as one multi-scene model;
   it is *told* the scene (scene accuracy 1 by construction);
 - MS-Transformer (Kx = Kq = 0), and c2f-MS-Transformer trained from scratch ("w/o init", the
-  paper's Table II / III row and Table X's setting) with Kx = Kq = K for K in 1, 2, 4, 8;
-- **the paper's main experiment**: c2f (K = ``MAIN_CLUSTERS``) initialised from the study's own
-  trained MS-Transformer (same seed, same data) and trained ``FINE_TUNE`` more epochs with its
-  clusters; and, so that it is not compared at a hidden larger budget, the same MS-Transformer
-  trained the same extra epochs without clusters (``ms_transformer_longer``): the two start from
-  the same weights and differ only in the clusters.
+  paper's Table II / III row) at Table X's settings Kx/Kq = 1/2, 2/2, 4/4, 8/8;
+- **the paper's main experiment, as the authors' commands ran it**: c2f (Kx = Kq = ``MAIN_CLUSTERS``)
+  initialised from the study's own trained MS-Transformer (same seed, same data; every tensor
+  that fits, the cluster classifiers fresh, as their ``strict=False`` load leaves them) and
+  trained with the from-scratch rows' whole schedule (``FINE_TUNE``: the preset's epochs and
+  learning-rate steps) and the same trainable parameters; and, so that it is not compared at a
+  hidden larger budget, the same MS-Transformer trained the same schedule again without
+  clusters (``ms_transformer_longer``): the two start from the same weights, train equally
+  long and differ only in the clusters;
+- an extra, labelled row: the same initialised c2f fine-tuned for half the schedule
+  (``SHORT_FINE_TUNE``, the study's main row before), which shows the orientation-cluster
+  collapse that the authors' protocol hides.
 
 Every c2f row is evaluated under both protocols (:data:`c2f.evaluate.PROTOCOLS`): ``ours``
 (image only) and ``authors`` (the authors' test code: the true scene's centroids and the true
@@ -23,7 +29,8 @@ pose's cluster), which is how the paper's c2f rows were measured. Each run keeps
 errors, so that :mod:`c2f.study.claims` can pair methods image by image.
 
 Seeds: the rows that the paper's main claims compare (``ALL_SEEDS``) run on every seed; the
-ablation rows K = 1, 2, 8, the per-scene APRs and retrieval run on the first seed only. Each
+ablation rows 1/2, 2/2, 8/8, the short fine-tune, the per-scene APRs and retrieval run on the
+first seed only. Each
 row records its training cost, its own and with the run it started from. Transformer runs are
 cached (``c2f.study.cache.ensure_trained``); finished rows can be kept in a folder (``rows_dir``).
 
@@ -56,17 +63,21 @@ from c2f.train import read_metrics
 
 #: The committed full study (seeds 0, 1, 2), which notebook 07 and the README read.
 COMMITTED_RESULTS = Path(__file__).resolve().parents[2] / "data" / "results" / "accuracy_bench.json"
-CLUSTER_COUNTS = (1, 2, 4, 8)
+#: Table X's settings (Kx, Kq) and the study's row of each (4/4 is the main setting).
+CLUSTER_SETTINGS = {"c2f_k1q2": (1, 2), "c2f_k2": (2, 2), "c2f_k4": (4, 4), "c2f_k8": (8, 8)}
 MAIN_CLUSTERS = 4  # the bench preset's K, the paper's choice for Cambridge (Table X's bold row)
 RETRIEVAL_K = 3
+#: The rows that start from the study's trained MS-Transformer of the same seed.
+STARTS_FROM_MS_TRANSFORMER = ("ms_transformer_longer", "c2f_init", "c2f_init_short")
 METHODS = (
     "retrieval_nearest",
     "retrieval_interpolated",
     "posenet",
     "ms_transformer",
     "ms_transformer_longer",
-    *(f"c2f_k{k}" for k in CLUSTER_COUNTS),
+    *CLUSTER_SETTINGS,
     "c2f_init",
+    "c2f_init_short",
 )
 #: The rows every seed runs: the ones the paper's main claims compare.
 ALL_SEEDS = ("ms_transformer", "ms_transformer_longer", f"c2f_k{MAIN_CLUSTERS}", "c2f_init")
@@ -75,15 +86,22 @@ METHOD_LABELS = {
     "retrieval_interpolated": f"retrieval, {RETRIEVAL_K}-NN interpolated",
     "posenet": "PoseNet-style APR per scene*",
     "ms_transformer": "MS-Transformer (K=0)",
-    "ms_transformer_longer": "MS-Transformer, trained longer",
-    **{f"c2f_k{k}": f"c2f K={k} w/o init" for k in CLUSTER_COUNTS},
+    "ms_transformer_longer": "MS-Transformer, trained again (init's budget)",
+    **{
+        method: f"c2f K={kx} w/o init" if kx == kq else f"c2f Kx={kx} Kq={kq} w/o init"
+        for method, (kx, kq) in CLUSTER_SETTINGS.items()
+    },
     "c2f_init": f"c2f K={MAIN_CLUSTERS} init from MS-T",
+    "c2f_init_short": f"c2f K={MAIN_CLUSTERS} init, half schedule",
 }
-#: The extra training of the two rows that start from the trained MS-Transformer: full study,
-#: and quick study. The paper gives no length for it; half the from-scratch epochs, with the
-#: learning-rate step at the same share of the run.
-FINE_TUNE = ("epochs=5", "lr_step=4")
-QUICK_FINE_TUNE = ("max_steps=3",)
+#: The extra training of the rows that start from the trained MS-Transformer, full study: the
+#: from-scratch rows' own schedule (the preset's epochs and learning-rate steps), as the authors'
+#: commands fine-tune with their main configs (``../shared/reference/README.md``); quick study:
+#: the quick rows' own steps. The short variant: half the epochs, the step at the same share.
+FINE_TUNE = ()
+QUICK_FINE_TUNE = ()
+SHORT_FINE_TUNE = ("epochs=5", "lr_step=4")
+QUICK_SHORT_FINE_TUNE = ("max_steps=3",)
 STATISTICS = (
     "median_position_m",
     "median_orientation_deg",
@@ -108,29 +126,41 @@ QUICK_OVERRIDES = (
 )
 
 
-def method_clusters(method: str) -> int:
-    """K of a Transformer row (0: MS-Transformer)."""
+def method_clusters(method: str) -> tuple[int, int]:
+    """(Kx, Kq) of a Transformer row ((0, 0): MS-Transformer)."""
     if method.startswith("ms_transformer"):
-        return 0
-    return MAIN_CLUSTERS if method == "c2f_init" else int(method[len("c2f_k") :])
+        return (0, 0)
+    if method.startswith("c2f_init"):
+        return (MAIN_CLUSTERS, MAIN_CLUSTERS)
+    return CLUSTER_SETTINGS[method]
 
 
-def study_overrides(quick: bool, clusters: int, init_from=None) -> list[str]:
-    """The ``--set`` overrides of one Transformer run of the study (all but the seed); with
-    ``init_from``, the extra training of a run that starts from that checkpoint."""
+def fine_tune(method: str, quick: bool) -> tuple[str, ...]:
+    """The schedule overrides of a row that starts from the MS-Transformer."""
+    if method == "c2f_init_short":
+        return QUICK_SHORT_FINE_TUNE if quick else SHORT_FINE_TUNE
+    return QUICK_FINE_TUNE if quick else FINE_TUNE
+
+
+def study_overrides(quick: bool, clusters, init_from=None, method: str | None = None) -> list[str]:
+    """The ``--set`` overrides of one Transformer run of the study (all but the seed); ``clusters``:
+    (Kx, Kq), or one K for both; with ``init_from``, the extra training of ``method`` (a row of
+    ``STARTS_FROM_MS_TRANSFORMER``; None: the full schedule) from that checkpoint."""
+    kx, kq = (clusters, clusters) if isinstance(clusters, int) else clusters
     overrides = (list(QUICK_OVERRIDES) if quick else []) + [
-        f"model.position_clusters={clusters}",
-        f"model.orientation_clusters={clusters}",
+        f"model.position_clusters={kx}",
+        f"model.orientation_clusters={kq}",
     ]
     if init_from is not None:
-        overrides += [*(QUICK_FINE_TUNE if quick else FINE_TUNE), f"init_from={init_from}"]
+        overrides += [*fine_tune(method or "c2f_init", quick), f"init_from={init_from}"]
     return overrides
 
 
-def study_config(preset: str, seed: int, quick: bool, clusters: int, init_from=None):
+def study_config(preset: str, seed: int, quick: bool, clusters, init_from=None, method: str | None = None):
     """The training config of one Transformer run of the study."""
 
-    return apply_overrides(load_preset(preset), [f"seed={seed}", *study_overrides(quick, clusters, init_from)])
+    overrides = study_overrides(quick, clusters, init_from, method)
+    return apply_overrides(load_preset(preset), [f"seed={seed}", *overrides])
 
 
 def _metrics(pose, true_pose, scene, true_scene, scene_names) -> dict:
@@ -214,20 +244,21 @@ def run_transformer(
 ) -> tuple[dict, bool, Path]:
     """Train (or reuse from the cache) and evaluate one Transformer row; (report, cached, checkpoint).
 
-    ``base``: the (report, checkpoint) of the MS-Transformer that ``ms_transformer_longer`` and
-    ``c2f_init`` start from. c2f rows are evaluated under both protocols (``report["authors"]``).
+    ``base``: the (report, checkpoint) of the MS-Transformer that the rows of
+    ``STARTS_FROM_MS_TRANSFORMER`` start from. c2f rows are evaluated under both protocols (``report["authors"]``).
     ``train=False``: raise :class:`NotTrained` instead of training a run the cache lacks.
     """
     clusters = method_clusters(method)
     init_from = None if base is None else base[1]
-    config = study_config(preset, seed, quick, clusters, init_from)
-    if not train and not cached_run(preset, seed, study_overrides(quick, clusters, init_from), data_seed=0)[3]:
+    config = study_config(preset, seed, quick, clusters, init_from, method)
+    overrides = study_overrides(quick, clusters, init_from, method)
+    if not train and not cached_run(preset, seed, overrides, data_seed=0)[3]:
         raise NotTrained(f"{METHOD_LABELS[method]}, seed {seed}")
     messages = []
     checkpoint_path = ensure_trained(
         preset,
         seed=seed,
-        overrides=study_overrides(quick, clusters, init_from),
+        overrides=overrides,
         data_seed=0,
         log=messages.append,
     )
@@ -237,7 +268,7 @@ def run_transformer(
     if predictor.scene_names != list(scene_names):
         raise RuntimeError(f"{checkpoint_path}: scenes {predictor.scene_names} differ from the study's {scene_names}")
     reports = {}
-    for protocol in ("ours", "authors") if clusters else ("ours",):
+    for protocol in ("ours", "authors") if any(clusters) else ("ours",):
         full = evaluate_model(
             predictor.model,
             data,
@@ -301,7 +332,7 @@ def scene_extents(labels) -> dict:
 def _study_jobs(methods, preset, seed, first_seed, quick, data, scene_names, retrieval, log, train=True):
     """(row names, job) of one seed, in order: retrieval, PoseNet, MS-Transformer, the rows that
     start from it, the ablation; a job returns (reports by row, cached)."""
-    config = study_config(preset, seed, quick, 0)
+    config = study_config(preset, seed, quick, (0, 0))
     wanted = [m for m in methods if seed == first_seed or m in ALL_SEEDS]
     jobs = []
     if {"retrieval_nearest", "retrieval_interpolated"} & set(wanted):
@@ -319,7 +350,7 @@ def _study_jobs(methods, preset, seed, first_seed, quick, data, scene_names, ret
 
     def transformer_job(method):
         def job():
-            starts_from_base = method in ("ms_transformer_longer", "c2f_init")
+            starts_from_base = method in STARTS_FROM_MS_TRANSFORMER
             if method == "ms_transformer" or (starts_from_base and not base):
                 try:
                     report, cached, checkpoint = run_transformer(
@@ -401,7 +432,7 @@ def accuracy_study(
         raise ValueError(f"unknown method(s) {unknown}; known: {list(METHODS)}")
     preset = "tiny" if quick else preset
     start = time.perf_counter()
-    config = study_config(preset, 0, quick, 0)
+    config = study_config(preset, 0, quick, (0, 0))
     data = ensure_rendered(config.synthetic, seed=0, progress=bool(log))
     train_labels = read_labels(data / "train.csv")
     test_labels = read_labels(data / "test.csv")
@@ -428,7 +459,7 @@ def accuracy_study(
         "test_scene_ids": [int(v) for v in test_labels.scene_ids(scene_names)],
         "methods": list(methods),
         "labels": {m: METHOD_LABELS[m] for m in methods},
-        "fine_tune": list(QUICK_FINE_TUNE if quick else FINE_TUNE),
+        "fine_tune": {m: list(fine_tune(m, quick)) for m in STARTS_FROM_MS_TRANSFORMER if m in methods},
         "main_clusters": MAIN_CLUSTERS,
         "runs": runs,
         "machine": machine_info({}),
@@ -445,9 +476,9 @@ def accuracy_study(
 def row_fingerprint(preset: str, seed: int, quick: bool, method: str) -> str:
     """A hash of the settings and renderer version a row is computed with (init rows: the
     MS-Transformer they start from named by seed, not by its cache path, which differs by machine)."""
-    clusters = method_clusters(method) if method.startswith(("ms_transformer", "c2f_")) else 0
-    init = f"ms_transformer-seed{seed}" if method in ("ms_transformer_longer", "c2f_init") else None
-    settings = {"method": method, "config": study_config(preset, seed, quick, clusters, init).settings_key()}
+    clusters = method_clusters(method) if method.startswith(("ms_transformer", "c2f_")) else (0, 0)
+    init = f"ms_transformer-seed{seed}" if method in STARTS_FROM_MS_TRANSFORMER else None
+    settings = {"method": method, "config": study_config(preset, seed, quick, clusters, init, method).settings_key()}
     settings["renderer_version"] = RENDERER_VERSION  # new data, new rows
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 

@@ -35,6 +35,14 @@ def _table_lines(study: dict, methods, width: int, column: int, spread: bool, pr
     return lines
 
 
+def _fine_tunes(study: dict) -> str:
+    """Each init row's extra schedule ("the preset's": the from-scratch rows' own)."""
+    return "; ".join(
+        f"{study['labels'][m]}: {' '.join(overrides) or 'the from-scratch schedule'}"
+        for m, overrides in study["fine_tune"].items()
+    )
+
+
 def format_accuracy(study: dict) -> str:
     """The paper-style tables (median m / ° per scene, average over scenes; mean over the seeds
     each row ran), their spread over seeds, the c2f rows under the authors' protocol, recall,
@@ -83,7 +91,7 @@ def format_accuracy(study: dict) -> str:
     lines += [
         "* told the scene of each test image (one model per scene), so its scene accuracy is 1 by construction",
         "train s / steps: the row's whole training cost, including the MS-Transformer it started from "
-        f"(init rows: + {' '.join(study['fine_tune'])}); Transformers' seconds from each run's log, also "
+        f"(init rows: + {_fine_tunes(study)}); Transformers' seconds from each run's log, also "
         "when the run came from the cache; PoseNet: training and evaluation of all scenes; retrieval: "
         "describing and searching",
     ]

@@ -179,7 +179,7 @@ def _ablation_claims(main_clusters: int) -> tuple[Claim, ...]:
             "indoor_one_cluster_best",
             "in small scenes one position cluster is best (K = 1 beats K = 4)",
             f"Table X (7-Scenes, w/o init) {_ablation('7scenes', 0)}",
-            "c2f_k1",
+            "c2f_k1q2",
             f"c2f_k{main_clusters}",
             "position",
             "negative",
