@@ -6,7 +6,8 @@ import pytest
 from scipy import stats
 
 from c2f.study import paper
-from c2f.study.claims import claims, claims_table, format_claims, scaling_claim, scene_groups
+from c2f.study.claims import MARGIN_FRACTION, claims, claims_table, scaling_claim, scene_groups, source_text
+from c2f.study.claims_report import claims_markdown, format_claims
 
 SCENES = ["office", "plaza", "room"]
 EXTENT = {"office": 4.0, "plaza": 80.0, "room": 5.0}
@@ -55,7 +56,12 @@ def by_key(rows):
 def test_a_constant_improvement_holds_under_every_interval():
     rows = by_key(claims_table(made_up_study()))
     # Only the claims whose two rows the study ran.
-    assert set(rows) == {"init_position", "init_orientation", "scene_classification"}
+    assert set(rows) == {
+        "init_position",
+        "init_position_most_scenes",
+        "init_orientation_most_scenes",
+        "scene_classification",
+    }
     ours, authors = rows["init_position"]["results"]["ours"], rows["init_position"]["results"]["authors"]
     assert ours["estimate"] == pytest.approx(-0.5) and authors["estimate"] == pytest.approx(-0.7)
     assert ours["seeds"] == [0, 1, 2] and ours["per_seed"] == pytest.approx([-0.5] * 3)
@@ -65,26 +71,78 @@ def test_a_constant_improvement_holds_under_every_interval():
     assert ours["verdict"] == "holds" and authors["verdict"] == "holds"
     # MS-Transformer has no clusters: its 'authors' errors are its own.
     assert authors["b"] == pytest.approx(ours["b"])
+    # every scene is 0.5 m lower on every image: all three scenes hold, and so does "most scenes"
+    most = rows["init_position_most_scenes"]["results"]["ours"]
+    assert most["verdict_counts"] == {"holds": 3} and most["verdict"] == "holds"
+    assert [scene["estimate"] for scene in most["by_scene"].values()] == pytest.approx([-0.5] * 3)
 
 
-def test_orientation_noise_gives_the_textbook_seed_interval():
+def test_orientation_noise_gives_the_textbook_seed_interval_overall_and_per_scene():
     study = made_up_study()
-    result = by_key(claims_table(study))["init_orientation"]["results"]["ours"]
+    result = by_key(claims_table(study))["init_orientation_most_scenes"]["results"]["ours"]
     ids = np.asarray(study["test_scene_ids"])
 
-    def average_median(values):
-        return np.mean([np.median(np.asarray(values)[ids == scene]) for scene in range(3)])
+    def average_median(values, scenes=(0, 1, 2)):
+        return np.mean([np.median(np.asarray(values)[ids == scene]) for scene in scenes])
 
-    differences = [
-        average_median(a["errors"]["orientation_deg"]) - average_median(b["errors"]["orientation_deg"])
-        for a, b in zip(study["runs"]["c2f_init"], study["runs"]["ms_transformer"], strict=True)
-    ]
-    half = stats.t.ppf(0.975, 2) * np.std(differences, ddof=1) / np.sqrt(3)
+    def seed_interval(scenes):
+        differences = [
+            average_median(a["errors"]["orientation_deg"], scenes)
+            - average_median(b["errors"]["orientation_deg"], scenes)
+            for a, b in zip(study["runs"]["c2f_init"], study["runs"]["ms_transformer"], strict=True)
+        ]
+        half = stats.t.ppf(0.975, 2) * np.std(differences, ddof=1) / np.sqrt(3)
+        return differences, (np.mean(differences) - half, np.mean(differences) + half)
+
+    differences, (low, high) = seed_interval((0, 1, 2))
     assert result["per_seed"] == pytest.approx(differences)
-    assert result["seed_interval"]["low"] == pytest.approx(np.mean(differences) - half)
-    assert result["seed_interval"]["high"] == pytest.approx(np.mean(differences) + half)
-    low, high = result["seed_interval"]["low"], result["seed_interval"]["high"]
-    assert result["verdict"] == ("inconclusive" if low < 0 < high else result["verdict"])
+    assert (result["seed_interval"]["low"], result["seed_interval"]["high"]) == pytest.approx((low, high))
+    for scene, name in enumerate(SCENES):
+        _, (low, high) = seed_interval((scene,))
+        own = result["by_scene"][name]
+        assert (own["seed_interval"]["low"], own["seed_interval"]["high"]) == pytest.approx((low, high))
+        if low < 0 < high:
+            assert own["verdict"] == "inconclusive"
+    assert sum(result["verdict_counts"].values()) == 3
+
+
+def test_most_scenes_counts_each_scenes_own_verdict():
+    study = made_up_study()
+    ids = np.asarray(study["test_scene_ids"])
+    # c2f 0.5 m lower in the office and the plaza, 0.5 m higher in the room: two of three hold
+    shift = np.where(ids == 2, 0.5, -0.5)
+    for c2f, ms in zip(study["runs"]["c2f_init"], study["runs"]["ms_transformer"], strict=True):
+        c2f["errors"]["position_m"] = list(np.asarray(ms["errors"]["position_m"]) + shift)
+    result = by_key(claims_table(study))["init_position_most_scenes"]["results"]["ours"]
+    assert result["verdict_counts"] == {"holds": 2, "does not hold": 1} and result["verdict"] == "holds"
+    assert result["by_scene"]["room"]["estimate"] == pytest.approx(0.5)
+    # one better scene of three is not most
+    shift = np.where(ids == 0, -0.5, 0.5)
+    for c2f, ms in zip(study["runs"]["c2f_init"], study["runs"]["ms_transformer"], strict=True):
+        c2f["errors"]["position_m"] = list(np.asarray(ms["errors"]["position_m"]) + shift)
+    result = by_key(claims_table(study))["init_position_most_scenes"]["results"]["ours"]
+    assert result["verdict_counts"] == {"holds": 1, "does not hold": 2} and result["verdict"] == "does not hold"
+
+
+def test_parity_is_judged_against_a_margin_of_the_reference_rows_error():
+    study = made_up_study()
+    study["labels"]["c2f_k4"] = "c2f K=4 w/o init"
+
+    def parity_with(offset):
+        study["runs"]["c2f_k4"] = [
+            run(ms["seed"], np.asarray(ms["errors"]["position_m"]) + offset, ms["errors"]["orientation_deg"], [1] * 30)
+            for ms in study["runs"]["ms_transformer"]
+        ]
+        row = by_key(claims_table(study))["scratch_position_level"]
+        return row, row["results"]["ours"]
+
+    row, level = parity_with(0.01)  # 1 cm on every image: inside a margin of 10 % of MS-T's metres
+    assert row["direction"] == "equivalent" and "our reading of Tables II and III" in row["source"]
+    assert level["margin"] == pytest.approx(MARGIN_FRACTION * level["b"]) and level["confidence"] == 0.90
+    assert level["estimate"] == pytest.approx(0.01) and level["verdict"] == "holds"
+    _, apart = parity_with(MARGIN_FRACTION * level["b"] * 3)  # three margins worse on every image
+    assert apart["verdict"] == "does not hold"
+    assert "margin ±" in format_claims(claims_table(study)) and "margin ±" in claims_markdown(claims_table(study))
 
 
 def test_scene_accuracy_is_compared_with_its_bar_scene_by_scene():
@@ -114,7 +172,7 @@ def test_scene_groups_split_by_extent():
     assert groups == {"all": [0, 1, 2], "outdoor": [1], "indoor": [0, 2]}
 
 
-def test_the_claims_quote_the_papers_tables():
+def test_the_claims_quote_the_paper_or_name_the_table_they_read():
     rows = {claim.key: claim for claim in claims(4)}
     cambridge = paper.MEDIAN_ERRORS["cambridge"]
     assert (
@@ -122,8 +180,26 @@ def test_the_claims_quote_the_papers_tables():
         in (rows["init_position"].evidence)
     )
     assert "Table II" in rows["init_position"].evidence and "Table III" in rows["init_position"].evidence
-    assert f"2/2: {paper.CLUSTER_ABLATION[(2, 2)]['cambridge'][0]:.2f} m" in rows["outdoor_clusters_help"].evidence
-    assert rows["scratch_position"].a == "c2f_k4" and rows["scratch_position"].direction == "not negative"
+    for claim in rows.values():
+        # a claim of the paper is either quoted or marked as our reading of a named table
+        if claim.paper_claim:
+            assert claim.quotes or claim.reading.startswith("our reading of Table"), claim.key
+        assert all(key in paper.QUOTES for key in claim.quotes), claim.key
+    line, _, words = paper.QUOTES["most_scenes"]
+    assert f"“{words}” (line {line}, IV-B)" == source_text(rows["init_orientation_most_scenes"])
+    # "in most of the scenes": Tables II and III give c2f the lower orientation error in 6 of 11 scenes
+    assert "lower in 6 of 11 scenes" in rows["init_orientation_most_scenes"].evidence
+    # Table X on Cambridge: the text's k = 4 and the table's 2/2, each its own claim, the same pair reversed
+    text, table = rows["outdoor_k4_beats_k2"], rows["outdoor_k2_beats_k4"]
+    assert (text.a, text.b) == (table.b, table.a) and text.quotes == ("k4_best",) and not table.quotes
+    assert f"2/2: {paper.CLUSTER_ABLATION[(2, 2)]['cambridge'][0]:.2f} m" in table.evidence
+    assert (
+        "(+33% of 4/4)" in rows["outdoor_k8_similar"].evidence
+        and "(-14% of 4/4)" in rows["outdoor_k2_similar"].evidence
+    )
+    # Table X's settings: one position cluster indoors is Kx/Kq = 1/2, not 1/1
+    assert rows["indoor_one_cluster_beats_k4"].a == "c2f_k1q2"
+    assert rows["single_scene_position"].b == "posenet" and "Table V" in rows["single_scene_position"].evidence
     assert str(paper.SCENE_CLASSIFICATION_ACCURACY_PERCENT) in rows["scene_classification"].evidence
 
 

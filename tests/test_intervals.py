@@ -4,12 +4,16 @@ import math
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from c2f.study.intervals import (
+    EQUIVALENCE_CONFIDENCE,
     Interval,
     average_of_scene_means,
     average_of_scene_medians,
     combined_verdict,
+    count_verdict,
+    equivalence_verdict,
     paired_bootstrap_interval,
     t_interval,
     verdict,
@@ -80,11 +84,45 @@ def test_scene_means_weigh_every_scene_alike():
     assert average_of_scene_means(correct, np.array([0, 0, 0, 1, 1])) == pytest.approx((1 + 0.5) / 2)
 
 
-def test_a_no_better_claim_fails_only_on_a_measured_improvement():
-    worse, better, tie = Interval(0.2, 0.1, 0.3, 3), Interval(-0.2, -0.3, -0.1, 3), Interval(0.0, -0.1, 0.1, 3)
-    assert verdict(worse, "not negative") == "holds"
-    assert verdict(better, "not negative") == "does not hold"
-    assert verdict(tie, "not negative") == "inconclusive"
+def test_parity_holds_only_inside_the_margin_and_fails_only_wholly_outside_it():
+    assert equivalence_verdict(Interval(0.0, -0.05, 0.05, 3), 0.1) == "holds"
+    assert equivalence_verdict(Interval(0.3, 0.2, 0.4, 3), 0.1) == "does not hold"  # measurably worse
+    assert equivalence_verdict(Interval(-0.3, -0.4, -0.2, 3), 0.1) == "does not hold"  # measurably better
+    assert equivalence_verdict(Interval(0.1, -0.02, 0.2, 3), 0.1) == "inconclusive"  # straddles +margin
+    # the boundary: touching a bound is not inside, and not wholly outside either
+    assert equivalence_verdict(Interval(0.0, -0.1, 0.05, 3), 0.1) == "inconclusive"
+    assert equivalence_verdict(Interval(0.15, 0.1, 0.2, 3), 0.1) == "inconclusive"
+    # the old "no better" reading called a measured worsening a hold: parity does not
+    assert verdict(Interval(0.3, 0.2, 0.4, 3), "positive") == "holds"
+    with pytest.raises(ValueError, match="margin"):
+        equivalence_verdict(Interval(0.0, -0.1, 0.1, 3), 0.0)
+    with pytest.raises(ValueError, match="equivalence_verdict"):
+        verdict(Interval(0.0, -0.1, 0.1, 3), "equivalent")
+
+
+def test_parity_from_seeds_is_lost_as_the_seed_noise_grows():
+    # five seeds' differences around zero: the same centre, the spread scaled up; the 90 % t-interval
+    # is mean ± t(0.95, 4) s / sqrt(5), so parity within 0.1 holds until that half-width reaches 0.1
+    centred = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    half_per_unit = stats.t.ppf(0.95, 4) * np.std(centred, ddof=1) / math.sqrt(5)
+    verdicts = []
+    for scale in (0.01, 0.5 * 0.1 / half_per_unit, 2 * 0.1 / half_per_unit):
+        interval = t_interval(scale * centred, confidence=EQUIVALENCE_CONFIDENCE)
+        assert interval.high == pytest.approx(scale * half_per_unit)
+        verdicts.append(equivalence_verdict(interval, 0.1))
+    assert verdicts == ["holds", "holds", "inconclusive"]
+    # one seed: no interval over seeds, so never parity
+    assert equivalence_verdict(t_interval([0.0], confidence=EQUIVALENCE_CONFIDENCE), 0.1) == "inconclusive"
+
+
+def test_most_scenes_needs_a_majority_that_the_open_scenes_cannot_undo():
+    assert count_verdict(["holds"] * 4 + ["inconclusive"] * 3) == "holds"
+    assert count_verdict(["holds"] * 3 + ["inconclusive"] * 4) == "inconclusive"
+    assert count_verdict(["holds"] * 3 + ["does not hold"] * 3 + ["inconclusive"]) == "inconclusive"
+    assert count_verdict(["holds"] * 2 + ["inconclusive"] + ["does not hold"] * 4) == "does not hold"
+    assert count_verdict(["holds", "does not hold"]) == "does not hold"  # half is not most
+    with pytest.raises(ValueError):
+        count_verdict([])
 
 
 def test_several_intervals_must_all_agree_for_a_verdict():
@@ -92,3 +130,8 @@ def test_several_intervals_must_all_agree_for_a_verdict():
     assert combined_verdict([below, below], "negative") == "holds"
     assert combined_verdict([below, across], "negative") == "inconclusive"
     assert combined_verdict([below, below], "positive") == "does not hold"
+    level = Interval(0.0, -0.05, 0.05, 3)
+    assert combined_verdict([level, level], "equivalent", margin=0.1) == "holds"
+    assert combined_verdict([level, across], "equivalent", margin=0.1) == "inconclusive"
+    with pytest.raises(ValueError, match="margin"):
+        combined_verdict([level], "equivalent")

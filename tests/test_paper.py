@@ -250,3 +250,28 @@ def test_the_readme_headline_states_the_papers_numbers():
     ]
     for text in expected:
         assert text in headline, text
+
+
+def test_every_quoted_sentence_begins_at_its_line_in_its_section():
+    if not PAPER_TEX.is_file():
+        absent_shared("paper")
+    lines = PAPER_TEX.read_text().split("\n")
+    # the sections' first lines, from the paper's own README (its table: | IV-B | title | 599 |)
+    readme = (PAPER_TEX.parent / "README.md").read_text()
+    starts = {
+        m.group(1): int(m.group(2)) for m in re.finditer(r"^\| ([IVX]+-?[A-E]?) \|[^|]*\| (\d+) \|", readme, re.M)
+    }
+    assert {"IV-B", "IV-D", "V"} <= set(starts)
+    order = sorted(starts.items(), key=lambda item: item[1])
+    for key, (line, section, quote) in paper.QUOTES.items():
+        # the quote read as LaTeX reads the source: a "%" at a line's end joins it to the next
+        first = " ".join(lines[line - 1].split())
+        following = " ".join(re.sub(r"%[ \t]*\n", "", "\n".join(lines[line - 1 : line + 5])).split())
+        assert quote in following, key
+        assert following.index(quote) < len(first), f"{key}: the quote does not begin on line {line}"
+        if section == "Abstract":
+            assert line < starts["I"], key
+        else:
+            assert dict(order)[section] <= line, key
+            later = [start for name, start in order if start > starts[section]]
+            assert not later or line < later[0], f"{key}: line {line} is past section {section}"

@@ -247,7 +247,7 @@ def test_per_image_errors_give_back_the_reported_medians(quick_study):
     scene_ids = np.asarray(saved["test_scene_ids"])
     for method in METHODS:
         for run in saved["runs"][method]:
-            for report in [run, run.get("authors")] if "steps" in run else []:
+            for report in [run, run.get("authors")] if "errors" in run else []:
                 if report is None:
                     continue
                 errors = report["errors"]
@@ -258,16 +258,17 @@ def test_per_image_errors_give_back_the_reported_medians(quick_study):
                 assert accuracy == pytest.approx(report["average"]["scene_accuracy"])
 
 
-def test_init_rows_start_from_the_ms_transformers_weights(quick_study, tmp_path):
+def test_init_rows_start_from_the_ms_transformers_weights_and_train_its_schedule(quick_study, tmp_path):
     _, saved = quick_study
     base = ensure_trained("tiny", seed=0, overrides=study_overrides(True, 0), data_seed=0, log=None)
-    for method, clusters in (("c2f_init", MAIN_CLUSTERS), ("ms_transformer_longer", 0)):
-        overrides = study_overrides(True, clusters, init_from=base)
+    rows = (("c2f_init", MAIN_CLUSTERS), ("ms_transformer_longer", 0), ("c2f_init_short", MAIN_CLUSTERS))
+    for method, clusters in rows:
+        overrides = study_overrides(True, clusters, init_from=base, method=method)
         trained = read_checkpoint(ensure_trained("tiny", seed=0, overrides=overrides, data_seed=0, log=None))
         assert trained["train_config"]["init_from"] == str(base)
         # The model such a run starts from: every tensor of the MS-Transformer that the c2f
         # model has, except the centroids; only the cluster classifiers are new.
-        config = study_config("tiny", 0, True, clusters, init_from=base)
+        config = study_config("tiny", 0, True, clusters, init_from=base, method=method)
         data = ensure_rendered(config.synthetic, seed=0)
         start = start_run(config, data, data / "train.csv", tmp_path / method, resume=False, log=None)
         fresh = start.module.model.state_dict()
@@ -281,7 +282,10 @@ def test_init_rows_start_from_the_ms_transformers_weights(quick_study, tmp_path)
         for key in copied:
             assert torch.equal(fresh[key], ms_state[key]), key
         row, base_row = saved["runs"][method][0], saved["runs"]["ms_transformer"][0]
-        assert row["initialised_from"] == "ms_transformer" and row["steps"] == 3
+        # the authors' main rows fine-tune for the whole schedule: as many steps as the MS-Transformer
+        # took from scratch; the short variant half of them
+        assert row["initialised_from"] == "ms_transformer"
+        assert row["steps"] == (base_row["steps"] // 2 if method == "c2f_init_short" else base_row["steps"])
         assert row["total_steps"] == base_row["steps"] + row["steps"]
         assert row["total_train_s"] == pytest.approx(base_row["train_s"] + row["train_s"])
 

@@ -59,6 +59,7 @@ from c2f.study.baselines import ImageRetrieval, PoseNetAPR, train_apr
 from c2f.study.bench import machine_info
 from c2f.study.cache import cached_run, ensure_trained
 from c2f.study.claims import claims_table, scaling_check
+from c2f.study.code_version import code_record
 from c2f.train import read_metrics
 
 #: The committed full study (seeds 0, 1, 2), which notebook 07 and the README read.
@@ -203,8 +204,8 @@ def run_posenet(data, config, scene_names, seed: int, log=None) -> dict:
     # scene's APR gets the same share of it (epochs × its own full batches, scaled alike).
     multi_scene_steps = config.epochs * (len(train_labels) // config.batch_size)
     scale = min(1.0, config.max_steps / multi_scene_steps) if config.max_steps else 1.0
-    poses, true_poses, scenes = [], [], []
-    for index, name in enumerate(scene_names):
+    poses, true_poses = [], []
+    for name in scene_names:
         scene_train = train_labels.select(scenes=[name])
         scene_test = test_labels.select(scenes=[name])
         train_set = PoseDataset(
@@ -230,9 +231,19 @@ def run_posenet(data, config, scene_names, seed: int, log=None) -> dict:
             log(f"  PoseNet {name}: {steps} steps")
         poses.append(predict_dataset(model, test_set)["pose"])
         true_poses.append(test_set.poses)
-        scenes.append(np.full(len(test_set), index))
-    scene = np.concatenate(scenes)
-    return {"posenet": _metrics(np.concatenate(poses), np.concatenate(true_poses), scene, scene, scene_names)}
+    # back into the test file's order (each scene's rows keep theirs), so per-image errors pair
+    # with the Transformers' image by image
+    scene = test_labels.scene_ids(scene_names)
+    rows = np.concatenate([np.nonzero(scene == index)[0] for index in range(len(scene_names))])
+    pose, true_pose = np.empty((len(rows), 7)), np.empty((len(rows), 7))
+    pose[rows], true_pose[rows] = np.concatenate(poses), np.concatenate(true_poses)
+    report = pose_metrics(pose, true_pose, scene, scene, scene_names)
+    errors = {
+        "position_m": [round(float(v), 4) for v in report["position_error_m"]],
+        "orientation_deg": [round(float(v), 3) for v in report["orientation_error_deg"]],
+        "scene_correct": [1] * len(rows),  # told the scene
+    }
+    return {"posenet": {**_metrics(pose, true_pose, scene, scene, scene_names), "errors": errors}}
 
 
 class NotTrained(Exception):
@@ -452,6 +463,7 @@ def accuracy_study(
     study = {
         "preset": preset,
         "renderer_version": RENDERER_VERSION,
+        "code": code_record(),
         "quick": bool(quick),
         "seeds": [int(s) for s in seeds],
         "scene_names": scene_names,

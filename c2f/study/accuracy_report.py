@@ -4,7 +4,7 @@ seeds), recall and the claims, under both protocols (``bench accuracy``'s printo
 from __future__ import annotations
 
 from c2f.evaluate import RECALL_THRESHOLDS, recall_name
-from c2f.study.claims import format_claims
+from c2f.study.claims_report import format_claims
 
 
 def _cell(statistics: dict, spread: bool) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import ast
 import functools
 import hashlib
+import subprocess
 from pathlib import Path
 
 PACKAGE = "c2f"
@@ -78,3 +79,19 @@ def code_key(name: str) -> str:
     for module in imported_closure(name):
         digest.update(f"{module}:{source_fingerprint(_module_file(module).read_text())}\n".encode())
     return digest.hexdigest()
+
+
+def code_record() -> dict:
+    """Which code computed a result, for the results' JSON: the git commit of this checkout (None
+    outside a git checkout), whether c2f/ differed from it, and :func:`code_key` of the training code."""
+    record = {"commit": None, "c2f_modified": None, "training_code_key": code_key("c2f.train")}
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=PACKAGE_DIR, capture_output=True, text=True, timeout=30, check=True
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--", "."], cwd=PACKAGE_DIR, capture_output=True, text=True, timeout=30
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return record
+    return {**record, "commit": commit, "c2f_modified": bool(status.strip())}

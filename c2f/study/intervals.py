@@ -8,10 +8,15 @@ sources of chance are measured separately:
 * test images (which views happened to be held out): a bootstrap of the images, resampled
   within each scene and identically for both methods (:func:`paired_bootstrap_interval`).
 
-A claim *holds* only when its interval lies entirely on the side the paper says, *does not
-hold* when it lies entirely on the other side, and is *inconclusive* otherwise
-(:func:`verdict`). Agreeing in sign on a few seeds is not enough: under no effect at all, two
-seeds agree half the time.
+A claim that one method has the lower error *holds* only when its interval lies entirely on
+the side the paper says, *does not hold* when it lies entirely on the other side, and is
+*inconclusive* otherwise (:func:`verdict`). Agreeing in sign on a few seeds is not enough: under
+no effect at all, two seeds agree half the time.
+
+A claim of parity ("level with", "similar") is a claim that the difference is small, so it is
+tested as equivalence within a stated margin (:func:`equivalence_verdict`): two one-sided tests
+at 5 % each, i.e. the 90 % interval (``EQUIVALENCE_CONFIDENCE``) inside ±margin. Failing to find
+a difference is not evidence of parity; only a narrow interval near zero is.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ import numpy as np
 from scipy import stats
 
 CONFIDENCE = 0.95
+#: Two one-sided tests at 5 % each: the difference lies inside ±margin when the 90 % interval does.
+EQUIVALENCE_CONFIDENCE = 0.90
 
 
 @dataclass(frozen=True)
@@ -114,28 +121,57 @@ def paired_bootstrap_interval(
 
 
 #: What the paper says about a difference a − b: lower ("negative"), higher ("positive"), or
-#: that a does not improve on b ("not negative", the paper's "no better" claims).
-DIRECTIONS = ("negative", "positive", "not negative")
+#: level within a margin ("equivalent", tested by :func:`equivalence_verdict`).
+DIRECTIONS = ("negative", "positive", "equivalent")
 
 
 def verdict(interval: Interval, paper_says: str) -> str:
     """``"holds"``, ``"does not hold"`` or ``"inconclusive"`` for a difference (a − b) that the
-    paper says is ``"negative"`` (a has the lower error), ``"positive"``, or ``"not negative"``
-    (a is no better than b). A "no better" claim holds when a is measurably worse, fails when a
-    is measurably better, and with zero inside the interval is inconclusive: no difference was
-    detected, which is not the same as none."""
-    if paper_says not in DIRECTIONS:
-        raise ValueError(f"paper_says must be one of {DIRECTIONS}, got {paper_says!r}")
+    paper says is ``"negative"`` (a has the lower error) or ``"positive"``: zero inside the
+    interval is inconclusive (no difference was detected, which is not the same as none)."""
+    if paper_says not in DIRECTIONS or paper_says == "equivalent":
+        raise ValueError(
+            f"paper_says must be 'negative' or 'positive' (parity: equivalence_verdict), got {paper_says!r}"
+        )
     if not interval.excludes_zero():
         return "inconclusive"
-    lower = interval.high < 0
-    if paper_says == "not negative":
-        return "does not hold" if lower else "holds"
-    return "holds" if lower == (paper_says == "negative") else "does not hold"
+    return "holds" if (interval.high < 0) == (paper_says == "negative") else "does not hold"
 
 
-def combined_verdict(intervals: list[Interval], paper_says: str) -> str:
+def equivalence_verdict(interval: Interval, margin: float) -> str:
+    """Parity of a − b within ``margin`` by two one-sided tests (pass the 90 % interval,
+    ``EQUIVALENCE_CONFIDENCE``): ``"holds"`` when the interval lies strictly inside (−margin,
+    +margin), ``"does not hold"`` when it lies wholly outside [−margin, +margin] (entirely above
+    +margin or below −margin), ``"inconclusive"`` otherwise, touching a bound included."""
+    if not (math.isfinite(margin) and margin > 0):
+        raise ValueError(f"an equivalence margin must be a finite positive number, got {margin!r}")
+    if -margin < interval.low and interval.high < margin:
+        return "holds"
+    if interval.low > margin or interval.high < -margin:
+        return "does not hold"
+    return "inconclusive"
+
+
+def combined_verdict(intervals: list[Interval], paper_says: str, margin: float | None = None) -> str:
     """One verdict from several intervals of the same difference (over seeds, over images):
-    a claim holds, or fails, only when every interval says so; otherwise it is inconclusive."""
-    verdicts = {verdict(interval, paper_says) for interval in intervals}
+    a claim holds, or fails, only when every interval says so; otherwise it is inconclusive.
+    ``paper_says="equivalent"`` needs the ``margin`` (and 90 % intervals)."""
+    if paper_says == "equivalent":
+        if margin is None:
+            raise ValueError("an equivalence claim needs its margin")
+        verdicts = {equivalence_verdict(interval, margin) for interval in intervals}
+    else:
+        verdicts = {verdict(interval, paper_says) for interval in intervals}
     return verdicts.pop() if len(verdicts) == 1 else "inconclusive"
+
+
+def count_verdict(verdicts: list[str]) -> str:
+    """A claim about *most* of several scenes from each scene's verdict: it holds when more than
+    half hold, does not hold when even counting every inconclusive scene as a hold would not
+    make more than half, and is inconclusive otherwise."""
+    if not verdicts:
+        raise ValueError("a count over scenes needs at least one scene's verdict")
+    holds, open_ = verdicts.count("holds"), verdicts.count("inconclusive")
+    if 2 * holds > len(verdicts):
+        return "holds"
+    return "does not hold" if 2 * (holds + open_) <= len(verdicts) else "inconclusive"

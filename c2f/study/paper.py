@@ -194,6 +194,70 @@ MULTI_DATASET: dict[str, dict[str, Pair]] = {
 # Text beside Table V (source line 845): average scene-classification accuracy across scenes.
 SCENE_CLASSIFICATION_ACCURACY_PERCENT = 98.9
 
+# Sentences of the paper that the accuracy study tests (c2f.study.claims), verbatim from the
+# LaTeX source with the line each starts on and its section; a "%" that ends a source line joins
+# it to the next, as LaTeX reads it (tests/test_claims.py finds every quote at its line).
+QUOTES: dict[str, tuple[int, str, str]] = {
+    "abstract_single_scene": (
+        47,
+        "Abstract",
+        "has been shown to exceed both multi-scene and state-of-the-art single-scene absolute pose regressors",
+    ),
+    "lowest_average_position": (
+        613,
+        "IV-B",
+        "our method achieves the lowest average positional error for both indoor and outdoor localization",
+    ),
+    "most_scenes": (
+        615,
+        "IV-B",
+        "In most of the scenes reported, c2f-MS-Transformer outperforms our previous method "
+        "\\cite{shavit2021learning} in both position and orientation accuracy.",
+    ),
+    "table_v_single_scene": (
+        839,
+        "IV-B",
+        "our model still maintains competitive performance and outperforms the single-scene model.",
+    ),
+    "scene_classification": (
+        843,
+        "IV-B",
+        "We also evaluated the ability of our model to correctly classify the scene of the input query image. "
+        "Our model achieves an average accuracy of $98.9\\%$ (across scenes)",
+    ),
+    "k4_best": (
+        1108,
+        "IV-D",
+        "For mid- and large- scale scenes (CambridgeLandmarks), $k=4$ yields the best results",
+    ),
+    "others_similar": (1109, "IV-D", "with a similar performance obtained also for other choices"),
+    "one_cluster_best": (
+        1111,
+        "IV-D",
+        "When considering small-scale scenes (7scenes dataset), the choice of $k$ has a significant effect on "
+        "position estimation, with the best performance obtained using a single cluster.",
+    ),
+    "partitioning_helps": (
+        1113,
+        "IV-D",
+        "The results show the advantage of partitioning a scene into smaller subareas when learning to regress "
+        "positions for mid- or large-scale scenes.",
+    ),
+    "division_orientation": (
+        1117,
+        "IV-D",
+        "When considering orientation regression, the division improves performance, but, the results are less "
+        "consistent and significant.",
+    ),
+    "memory_flat": (
+        1157,
+        "IV-D",
+        "The memory footprint of our model remains relatively constant, where increasing from 4 to 1000 scenes "
+        "adds only 2MB.",
+    ),
+    "runtime_flat": (1160, "IV-D", "runtime of the model remains constant in the range of 4-100 scenes"),
+}
+
 # Table VI (backbone ablation, 7Scenes, c2f w/o init), source lines 981-995: average (m, deg).
 BACKBONE_ABLATION: dict[str, Pair] = {
     "ResNet50": (0.19, 8.60),
