@@ -198,8 +198,8 @@ def in_short(study: dict) -> str:
         f"{verdicts('outdoor_k4_beats_k2')} and the table's 2/2 best {verdicts('outdoor_k2_beats_k4')}; in small "
         f"scenes one position cluster beating 4/4 {verdicts('indoor_one_cluster_beats_k4')}.",
         f"Scene classification reaches {accuracy['results']['ours']['a']:.1%} "
-        f"({accuracy['results']['ours']['verdict']} against the {accuracy['threshold']:.0%} bar), and runtime "
-        f"and size stay flat in the number of scenes: {rows['scaling']['results']['ours']['verdict']}.",
+        f"({accuracy['results']['ours']['verdict']} against the {accuracy['threshold']:.0%} bar); runtime and size "
+        f"flat in the number of scenes: {rows['scaling']['results']['ours']['verdict']} (claim {number['scaling']}).",
     ]
     return " ".join(text)
 
