@@ -239,10 +239,13 @@ def _main_claims(k: int) -> tuple[Claim, ...]:
 
 
 def _cluster_claims(k: int) -> tuple[Claim, ...]:
-    """Section IV-D, the number of clusters (Table X, from scratch), by scene size; the text's and
-    the table's readings of Cambridge apart where they disagree."""
-    main, cambridge, seven = f"c2f_k{k}", _ablation("cambridge", 0), _ablation("7scenes", 0)
-    table_x = f"Table X (Cambridge, w/o init) {cambridge}"
+    """Section IV-D, the number of clusters (Table X, from scratch), by scene size."""
+    return (*_division_claims(k), *_table_x_claims(k), *_indoor_claims(k))
+
+
+def _division_claims(k: int) -> tuple[Claim, ...]:
+    """Section IV-D on dividing a scene at all: the clusters against none (MS-Transformer)."""
+    main = f"c2f_k{k}"
     return (
         Claim(
             "clusters_orientation",
@@ -281,6 +284,15 @@ def _cluster_claims(k: int) -> tuple[Claim, ...]:
             "negative",
             scenes="outdoor",
         ),
+    )
+
+
+def _table_x_claims(k: int) -> tuple[Claim, ...]:
+    """Table X's settings against each other; the text's and the table's readings of Cambridge
+    apart where they disagree."""
+    main = f"c2f_k{k}"
+    table_x = f"Table X (Cambridge, w/o init) {_ablation('cambridge', 0)}"
+    return (
         Claim(
             "outdoor_k4_beats_k2",
             "in large scenes K = 4 has a lower position error than K = 2 (the text's 'k=4 yields the best')",
@@ -341,21 +353,26 @@ def _cluster_claims(k: int) -> tuple[Claim, ...]:
             "equivalent",
             scenes="outdoor",
         ),
-        *(
-            Claim(
-                f"indoor_one_cluster_beats_k{other}",
-                f"in small scenes one position cluster (Kx/Kq = 1/2) beats {other}/{other} in position",
-                ("one_cluster_best",),
-                None,
-                f"Table X (7-Scenes, w/o init) {seven}",
-                "c2f_k1q2",
-                f"c2f_k{other}",
-                "position",
-                "negative",
-                scenes="indoor",
-            )
-            for other in (2, k)
-        ),
+    )
+
+
+def _indoor_claims(k: int) -> tuple[Claim, ...]:
+    """Table X on 7-Scenes: one position cluster (1/2, its chosen row) against 2/2 and the study's K."""
+    seven = _ablation("7scenes", 0)
+    return tuple(
+        Claim(
+            f"indoor_one_cluster_beats_k{other}",
+            f"in small scenes one position cluster (Kx/Kq = 1/2) beats {other}/{other} in position",
+            ("one_cluster_best",),
+            None,
+            f"Table X (7-Scenes, w/o init) {seven}",
+            "c2f_k1q2",
+            f"c2f_k{other}",
+            "position",
+            "negative",
+            scenes="indoor",
+        )
+        for other in (2, k)
     )
 
 
