@@ -329,29 +329,20 @@ def _table_x_claims(k: int) -> tuple[Claim, ...]:
             "negative",
             scenes="outdoor",
         ),
-        Claim(
-            "outdoor_k2_similar",
-            "in large scenes K = 2 is level with K = 4 in position ('similar performance')",
-            ("others_similar",),
-            None,
-            _ablation_gap("cambridge", (2, 2), (4, 4)),
-            "c2f_k2",
-            main,
-            "position",
-            "equivalent",
-            scenes="outdoor",
-        ),
-        Claim(
-            "outdoor_k8_similar",
-            "in large scenes K = 8 is level with K = 4 in position ('similar performance')",
-            ("others_similar",),
-            None,
-            _ablation_gap("cambridge", (8, 8), (4, 4)),
-            "c2f_k8",
-            main,
-            "position",
-            "equivalent",
-            scenes="outdoor",
+        *(
+            Claim(
+                f"outdoor_k{other}_similar",
+                f"in large scenes K = {other} is level with K = 4 in position ('similar performance')",
+                ("others_similar",),
+                None,
+                _ablation_gap("cambridge", (other, other), (4, 4)),
+                f"c2f_k{other}",
+                main,
+                "position",
+                "equivalent",
+                scenes="outdoor",
+            )
+            for other in (2, 8)
         ),
     )
 
