@@ -24,7 +24,14 @@ def at(path, what, line=None, field=None):
 
 
 # the optional packages and the extra of pyproject.toml that installs each (pip install -e ".[EXTRA]")
-EXTRAS = {"onnx": "deploy", "onnxruntime": "deploy", "openvino": "deploy", "nncf": "deploy", "pycolmap": "sfm"}
+EXTRAS = {
+    "onnx": "deploy",
+    "onnxruntime": "deploy",
+    "openvino": "deploy",
+    "nncf": "deploy",
+    "pycolmap": "sfm",
+    "nbgrader": "course",
+}
 
 
 def require(module_name: str, purpose: str):

@@ -27,7 +27,7 @@ def test_environment_txt_pins_exactly_the_core_and_every_extra():
         assert not set(extra_pins) & set(declared), "a package in two places"
         declared.update(extra_pins)
     assert pins((REPO_ROOT / "environment.txt").read_text().splitlines()) == declared
-    assert set(project["optional-dependencies"]) == {"notebooks", "sfm", "deploy", "dev"}
+    assert set(project["optional-dependencies"]) == {"notebooks", "sfm", "deploy", "course", "dev"}
 
 
 def test_every_optional_import_names_the_extra_that_installs_it():

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from c2f.course.runtimes import executed_span_s, header_runtimes
+
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 EXPECTED = [
     "01_data_loading",
@@ -49,3 +51,20 @@ def test_notebook_is_committed_executed_and_clean(path):
             match = ABSOLUTE_PATH.search(text)
             assert match is None, f"{path.name}: absolute path {match.group(0)!r} in an output"
     assert has_output
+
+
+# The committed notebooks are the warm runs of `python -m c2f course runtimes --save`: their cells'
+# own timestamps span the header's warm time less the kernel's start. A notebook re-executed after
+# the code got slower or faster leaves its header stale; this margin tolerates the start-up and a
+# shared machine's noise, not a stale number.
+RUNTIME_MARGIN_SHARE, RUNTIME_MARGIN_S = 0.3, 10.0
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_header_runtime_agrees_with_the_committed_cells_timings(path):
+    stated = header_runtimes(path)
+    span = executed_span_s(path)
+    assert abs(stated["warm_s"] - span) <= RUNTIME_MARGIN_SHARE * max(stated["warm_s"], span) + RUNTIME_MARGIN_S, (
+        f"{path.name}: the header says warm {stated['warm_s']:.0f} s, its cells ran {span:.0f} s"
+    )
+    assert stated["cold_s"] >= stated["warm_s"] - RUNTIME_MARGIN_S, "a cold run does more than a warm one"

@@ -15,6 +15,7 @@ import importlib
 import sys
 from pathlib import Path
 
+from c2f.cli.course import COURSE_COMMANDS
 from c2f.cli.data import DATA_COMMANDS
 from c2f.cli.options import (
     add_inference_options,
@@ -246,6 +247,7 @@ SUBCOMMANDS = (
     _add_demo,
     _add_bench,
     _add_export,
+    *COURSE_COMMANDS,
 )
 
 
