@@ -5,8 +5,9 @@ COLMAP's incremental mapper. The largest model is written to ``out_dir`` in COLM
 format, which :func:`c2f.data.colmap.prepare_colmap` turns into labels (``prepare colmap
 OUT_DIR --images IMAGES_DIR``). Its positions are in model units until given a scale there.
 
-* **Matching.** ``"sequential"`` matches each image with the next ones in name order (COLMAP's
-  default overlap of 10, then 2, 4, 8, … further): for one video or walk, in time order.
+* **Matching.** ``"sequential"`` matches each image with those 1, 2, 4, 8, … 512 places further on
+  in name order (pycolmap 4.2.1's defaults: overlap 10 with quadratic overlap, no loop detection;
+  notebook 08 reads the tried pairs back from COLMAP's database): for one video or walk, in time order.
   ``"exhaustive"`` matches every pair: for several separate walks of one scene, whose images
   only meet across walks (a few hundred images; the cost grows with the square).
 * **Camera.** ``camera=(fx, fy, cx, cy)`` makes one PINHOLE camera with those parameters, held
