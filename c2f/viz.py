@@ -76,10 +76,12 @@ def _remove_unused(axes, used: int) -> list:
 
 
 @_styled
-def trajectories_figure(report_rows: dict, scene_names: list[str], max_cols: int = 4):
+def trajectories_figure(report_rows: dict, scene_names: list[str], max_cols: int = 4, margin: float = 0.25):
     """Predicted vs true positions per scene, top-down, with a line from each truth to its estimate.
 
-    ``report_rows`` maps scene name -> (true positions N×3, predicted positions N×3).
+    ``report_rows`` maps scene name -> (true positions N×3, predicted positions N×3). Each
+    panel's axes span the true positions plus ``margin`` of their extent on each side; a
+    prediction beyond them is drawn as a × on the edge, and the panel's title counts them.
     """
     plt = _pyplot()
     names = [n for n in scene_names if n in report_rows]
@@ -90,17 +92,47 @@ def trajectories_figure(report_rows: dict, scene_names: list[str], max_cols: int
     for ax, name in zip(panels, names, strict=True):
         true, predicted = (np.asarray(a) for a in report_rows[name])
         a, b = _ground_axes(true)
-        for t, p in zip(true, predicted, strict=True):
-            ax.plot([t[a], p[a]], [t[b], p[b]], color="0.8", linewidth=0.6, zorder=1)
+        low, high = _trajectory_limits(true[:, [a, b]], margin)
+        # one far-off prediction would squash the whole trajectory into a corner: the axes follow
+        # the truth, and a prediction beyond them is drawn on the edge, marked and counted
+        ground = predicted[:, [a, b]]
+        beyond = np.any((ground < low) | (ground > high), axis=1)
+        shown = _towards_edge(true[:, [a, b]], ground, low, high)
+        for t, p in zip(true[:, [a, b]], shown, strict=True):
+            ax.plot([t[0], p[0]], [t[1], p[1]], color="0.8", linewidth=0.6, zorder=1)
         ax.scatter(true[:, a], true[:, b], s=6, color="tab:green", label="true", zorder=2)
-        ax.scatter(predicted[:, a], predicted[:, b], s=6, color="tab:red", label="predicted", zorder=3)
-        ax.set_title(name)
+        ax.scatter(*shown[~beyond].T, s=6, color="tab:red", label="predicted", zorder=3)
+        if beyond.any():
+            edge = {"marker": "x", "color": "tab:red", "clip_on": False, "zorder": 4}
+            ax.scatter(*shown[beyond].T, s=28, label="predicted, beyond the axes", **edge)
+            ax.legend(loc="best")
+        ax.set_title(name if not beyond.any() else f"{name}\n{beyond.sum()} of {len(beyond)} beyond the axes (×)")
+        ax.set_xlim(low[0], high[0])
+        ax.set_ylim(low[1], high[1])
         ax.set_xlabel("xyz"[a] + " (m)")
         ax.set_ylabel("xyz"[b] + " (m)")
-        ax.set_aspect("equal", adjustable="datalim")
-    panels[0].legend(loc="best")
+        ax.set_aspect("equal", adjustable="box")
+    if panels[0].get_legend() is None:
+        panels[0].legend(loc="best")
     figure.tight_layout()
     return figure
+
+
+def _trajectory_limits(ground: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Square limits (one metre as long on both axes) around a trajectory's N×2 ground-plane
+    positions, widened by ``margin`` of its larger span on each side."""
+    centre = (ground.min(axis=0) + ground.max(axis=0)) / 2
+    half = max(float(np.ptp(ground, axis=0).max()), 1e-6) * (0.5 + margin)
+    return centre - half, centre + half
+
+
+def _towards_edge(start: np.ndarray, end: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """``end``, or where the segment from ``start`` (inside the limits) to it leaves them: an
+    off-axes prediction is drawn in the direction it lies."""
+    step = end - start
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reach = np.where(step > 0, (high - start) / step, np.where(step < 0, (low - start) / step, np.inf))
+    return start + np.minimum(reach.min(axis=1), 1.0)[:, None] * step
 
 
 @_styled
@@ -381,7 +413,9 @@ def attention_maps_figure(
         ax.set_xticks([])
         ax.set_yticks([])
     colourbar = figure.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=panels, shrink=0.9)
-    colourbar.set_label(f"{label} ({height}×{width} cells)")
+    resolution = f"{height}×{width} cells"
+    # the label says the grid once: a caller's label that already names it is not extended again
+    colourbar.set_label(label if resolution in label else f"{label} ({resolution})")
     figure.suptitle(title or f"attention over the {height}×{width} feature grid, one colour scale")
     return figure
 
