@@ -105,16 +105,19 @@ def trajectories_figure(report_rows: dict, scene_names: list[str], max_cols: int
         if beyond.any():
             edge = {"marker": "x", "color": "tab:red", "clip_on": False, "zorder": 4}
             ax.scatter(*shown[beyond].T, s=28, label="predicted, beyond the axes", **edge)
-            ax.legend(loc="best")
         ax.set_title(name if not beyond.any() else f"{name}\n{beyond.sum()} of {len(beyond)} beyond the axes (×)")
         ax.set_xlim(low[0], high[0])
         ax.set_ylim(low[1], high[1])
         ax.set_xlabel("xyz"[a] + " (m)")
         ax.set_ylabel("xyz"[b] + " (m)")
         ax.set_aspect("equal", adjustable="box")
-    if panels[0].get_legend() is None:
-        panels[0].legend(loc="best")
-    figure.tight_layout()
+    # one legend above the panels: inside a small panel it would hide the points
+    handles = {}
+    for ax in panels:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, handle)
+    figure.legend(list(handles.values()), list(handles), loc="upper center", ncol=len(handles), frameon=False)
+    figure.tight_layout(rect=(0, 0, 1, 1 - 0.4 / figure.get_figheight()))
     return figure
 
 

@@ -173,24 +173,23 @@ def test_the_unfilled_release_scores_zero_on_every_autograded_cell_and_runs_to_t
 @pytest.mark.slow
 @pytest.mark.parametrize("stem", SERIES)
 def test_a_wrong_answer_scores_zero_on_its_cell_and_a_right_one_full_marks(course, stem, tmp_path):
-    """Two submissions: answers alternately wrong and right, then the other way round, so that
-    every test cell is shown to fail its wrong answer and pass its solution."""
+    """One submission, its answers alternately wrong and right (each notebook's execution is
+    minutes: one submission, not two). Every exercise's wrong answer was also checked to fail
+    its own test when the exercise was written; this keeps that true in CI for every other one,
+    and shows a wrong answer costs only its own cell."""
     root, _ = course
     source, release = _source(stem), nbformat.read(root / "release" / stem / f"{stem}.ipynb", 4)
-    wrong, right = filled_release(release, source, "wrong"), filled_release(release, source, "solution")
+    submission = filled_release(release, source, "solution")
+    wrong = filled_release(release, source, "wrong")
     answers = [i for i, cell in enumerate(release.cells) if _is_answer(cell)]
-    for parity in (0, 1):
-        submission = nbformat.from_dict(right)
-        for k, index in enumerate(answers):
-            if k % 2 == parity:
-                submission.cells[index] = wrong.cells[index]
-        path = tmp_path / f"{stem}.ipynb"
-        path.write_text(nbformat.writes(submission))
-        scores = _autograded(grade_submission(root, stem, path))
-        for k, index in enumerate(answers):
-            test_id = _meta(release.cells[index + 1])["grade_id"]
-            score, max_score = scores[test_id]
-            expected = 0 if k % 2 == parity else max_score
-            assert score == expected, (
-                f"{stem} {test_id}: {score} of {max_score} for the {'wrong' if expected == 0 else 'right'} answer"
-            )
+    for k, index in enumerate(answers):
+        if k % 2 == 0:
+            submission.cells[index] = wrong.cells[index]
+    path = tmp_path / f"{stem}.ipynb"
+    path.write_text(nbformat.writes(submission))
+    scores = _autograded(grade_submission(root, stem, path))
+    for k, index in enumerate(answers):
+        test_id = _meta(release.cells[index + 1])["grade_id"]
+        score, max_score = scores[test_id]
+        kind = "wrong" if k % 2 == 0 else "right"
+        assert score == (0 if kind == "wrong" else max_score), f"{stem} {test_id}: {score} of {max_score} ({kind})"

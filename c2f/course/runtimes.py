@@ -31,7 +31,8 @@ HEADER = (
 )
 # cold within this share of warm: the notebook caches nothing that matters, and the header says so
 CACHED_NOTHING_SHARE = 0.25
-_PARAGRAPH = re.compile(re.escape(RUNTIME_MARK) + r".*?(?=\n\s*\n|\Z)", re.S)
+# the paragraph up to a blank line, or up to a "**Cache:**" sentence in it, which is kept
+_PARAGRAPH = re.compile(re.escape(RUNTIME_MARK) + r".*?(?=\n\s*\n|\Z|\s\*\*Cache:\*\*)", re.S)
 _MEASURED = re.compile(
     r"cold (?P<cold>[\d ]+(?:min|s)[\d s]*) with .*?warm (?P<warm>[\d ]+(?:min|s)[\d s]*) once", re.S
 )
