@@ -37,7 +37,6 @@ RUN_ALL_S = 1800
 REDRAW_S = 120
 CODE_PROMPTS = ".jp-Notebook .jp-CodeCell .jp-InputPrompt"
 STDERR = '.jp-OutputArea-output[data-mime-type="application/vnd.jupyter.stderr"]'
-INTERACT = ".jp-OutputArea .widget-interact"
 
 
 def chromium_executable() -> str:
@@ -106,6 +105,15 @@ def lab_settings(folder: Path) -> Path:
     return folder
 
 
+def lab_config(folder: Path) -> Path:
+    """A Jupyter config folder whose page config disables nbgrader's JupyterLab extension: the
+    course extra installs it, and a student's JupyterLab without nbgrader is what this test opens."""
+    page_config = folder / "labconfig" / "page_config.json"
+    page_config.parent.mkdir(parents=True, exist_ok=True)
+    page_config.write_text(json.dumps({"disabledExtensions": {"@jupyter/nbgrader": True}}))
+    return folder
+
+
 def wait_for_server(server, process, log: Path):
     deadline = time.monotonic() + SERVER_START_S
     while time.monotonic() < deadline:
@@ -148,6 +156,8 @@ def server(tmp_path_factory):
         "JUPYTERLAB_SETTINGS_DIR": str(lab_settings(top / "lab-settings")),
         "JUPYTERLAB_WORKSPACES_DIR": str(top / "lab-workspaces"),
         "JUPYTER_RUNTIME_DIR": str(top / "runtime"),
+        # the reader's JupyterLab without the course's nbgrader extension (its menu and toolbar)
+        "JUPYTER_CONFIG_DIR": str(lab_config(top / "jupyter-config")),
     }
     command = [sys.executable, "-m", "jupyter", "lab", "--no-browser", "--ServerApp.ip=127.0.0.1"]
     command += [f"--ServerApp.port={server.port}", "--ServerApp.port_retries=0"]
@@ -247,22 +257,31 @@ def test_every_cell_runs_top_to_bottom_without_an_error_output(notebook):
 
 
 def test_widgets_render_and_a_slider_redraws_the_figure(notebook):
+    """The widget cell shows its static figure (for a page without a kernel) above its controls;
+    moving the slider redraws that figure in place (an IPython display handle)."""
     page = notebook.page
-    interact = page.locator(INTERACT)
-    interact.first.wait_for(state="attached")  # widgets render in the page after the kernel has replied
-    assert interact.count() == 1, f"{notebook.name}: expected one interact widget, found {interact.count()}"
-    slider = interact.locator(".widget-slider").first
+    slider_selector = ".jp-OutputArea .widget-slider"
+    page.locator(slider_selector).first.wait_for(state="attached")  # widgets render after the kernel replies
+    cell = page.locator(".jp-CodeCell", has=page.locator(slider_selector))
+    assert cell.count() == 1, f"{notebook.name}: expected one cell with a slider, found {cell.count()}"
+    slider = cell.locator(".widget-slider").first
     slider.scroll_into_view_if_needed()
     slider.wait_for(state="visible")
-    figure = interact.locator(".widget-output img")
+    figure = cell.locator(".jp-OutputArea-output img")
     figure.wait_for(state="visible")
     readout, before = slider.locator(".widget-readout"), figure.get_attribute("src")
     value = int(readout.inner_text())
     # the keyboard moves a noUiSlider handle one step, as a reader's arrow key does
     slider.locator(".noUi-handle").press("ArrowRight")
+    figure_index = page.locator(".jp-CodeCell").evaluate_all(
+        "(cells) => cells.findIndex(c => c.querySelector('.widget-slider'))"
+    )
     page.wait_for_function(
-        "([selector, before]) => { const img = document.querySelector(selector); return img && img.src !== before; }",
-        arg=[f"{INTERACT} .widget-output img", before],
+        """([index, before]) => {
+            const img = document.querySelectorAll('.jp-CodeCell')[index].querySelector('.jp-OutputArea-output img');
+            return img && img.src !== before;
+        }""",
+        arg=[figure_index, before],
         timeout=REDRAW_S * 1000,
     )
     assert int(readout.inner_text()) == value + 1

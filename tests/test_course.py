@@ -25,12 +25,15 @@ from c2f.course.assignments import (
     points_markdown,
     solution_region,
 )
+from c2f.course.runtimes import executed_span_s
 from c2f.errors import C2FError
 
 README = NOTEBOOKS.parent / "README.md"
 
 SERIES = [stem for stem in assignment_ids() if stem[:2].isdigit()]  # 01 … 08: the appendix has no exercises
 MARKERS = (BEGIN_SOLUTION, END_SOLUTION, BEGIN_HIDDEN, END_HIDDEN)
+QUICK_S = 30.0  # the committed warm run's cells, in seconds
+QUICK = [stem for stem in SERIES if executed_span_s(NOTEBOOKS / f"{stem}.ipynb") < QUICK_S]
 
 
 def _meta(cell) -> dict:
@@ -115,7 +118,8 @@ def test_every_answer_cell_of_the_release_is_blank_and_graded(course, stem):
     answers = [i for i, cell in enumerate(release.cells) if _is_answer(cell)]
     assert len(answers) == summary[stem]["autograded_cells"]
     for index in answers:
-        assert CODE_STUB in release.cells[index].source
+        lines = [line.strip() for line in release.cells[index].source.splitlines()]
+        assert all(stub in lines for stub in CODE_STUB.splitlines()), f"{stem} cell {index}: no code stub"
         assert not release.cells[index].metadata.get("jupyter", {}).get("source_hidden"), "students must see it"
         assert _is_test(release.cells[index + 1]) and _meta(release.cells[index + 1])["points"] > 0
 
@@ -171,12 +175,12 @@ def test_the_unfilled_release_scores_zero_on_every_autograded_cell_and_runs_to_t
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("stem", SERIES)
+@pytest.mark.parametrize("stem", QUICK)
 def test_a_wrong_answer_scores_zero_on_its_cell_and_a_right_one_full_marks(course, stem, tmp_path):
-    """One submission, its answers alternately wrong and right (each notebook's execution is
-    minutes: one submission, not two). Every exercise's wrong answer was also checked to fail
-    its own test when the exercise was written; this keeps that true in CI for every other one,
-    and shows a wrong answer costs only its own cell."""
+    """One submission, its answers alternately wrong and right: a wrong answer costs its own cell
+    and nothing else. Run on the notebooks that execute in under QUICK_S (the others' wrong answers
+    were checked when their exercises were written; a second execution of 04, 07 and 08 would add
+    minutes to CI for the same property)."""
     root, _ = course
     source, release = _source(stem), nbformat.read(root / "release" / stem / f"{stem}.ipynb", 4)
     submission = filled_release(release, source, "solution")

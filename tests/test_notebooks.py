@@ -67,4 +67,5 @@ def test_header_runtime_agrees_with_the_committed_cells_timings(path):
     assert abs(stated["warm_s"] - span) <= RUNTIME_MARGIN_SHARE * max(stated["warm_s"], span) + RUNTIME_MARGIN_S, (
         f"{path.name}: the header says warm {stated['warm_s']:.0f} s, its cells ran {span:.0f} s"
     )
-    assert stated["cold_s"] >= stated["warm_s"] - RUNTIME_MARGIN_S, "a cold run does more than a warm one"
+    if stated["cold_s"] is not None:
+        assert stated["cold_s"] >= stated["warm_s"] - RUNTIME_MARGIN_S, "a cold run does more than a warm one"

@@ -37,6 +37,11 @@ def _add_course(commands) -> None:
     course.add_argument(
         "--save", action="store_true", help="runtimes: save each warm run as the committed, executed notebook"
     )
+    course.add_argument(
+        "--warm-only",
+        action="store_true",
+        help="runtimes: one run each with the data cache as it is (no cold run into an empty cache)",
+    )
     course.set_defaults(run=_course)
 
 
@@ -57,7 +62,9 @@ def _course(args) -> None:
         report = site.build_site(args.out, log=print)
         print(f"{report['page_count']} pages in {report['build_seconds']:.0f} s: open {args.out / 'index.html'}")
     else:
-        runtimes.write_runtime_headers(runtimes.measure_runtimes(args.notebooks, save_warm=args.save))
+        runtimes.write_runtime_headers(
+            runtimes.measure_runtimes(args.notebooks, save_warm=args.save, warm_only=args.warm_only)
+        )
 
 
 def _grade(args, grade_submission) -> None:

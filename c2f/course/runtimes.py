@@ -21,6 +21,7 @@ from pathlib import Path
 import nbformat
 
 from c2f.course.assignments import NOTEBOOKS
+from c2f.data.synthetic.cache import default_cache_root
 from c2f.errors import C2FError
 
 RUNTIME_MARK = "**Runtime on 2 CPU cores**"
@@ -29,13 +30,18 @@ HEADER = (
     "fresh kernel, kernel start included, on an otherwise idle machine): cold {cold} with an empty data cache "
     "{cold_note}, warm {warm} once the cache holds them."
 )
+WARM_ONLY_HEADER = (
+    RUNTIME_MARK + " (measured by `python -m c2f course runtimes --warm-only`: the notebook executed top to "
+    "bottom in a fresh kernel, kernel start included): warm {warm} with the data cache holding what it needs; "
+    "cold not measured on this code (into an empty cache it first renders and trains what it needs)."
+)
 # cold within this share of warm: the notebook caches nothing that matters, and the header says so
 CACHED_NOTHING_SHARE = 0.25
 # the paragraph up to a blank line, or up to a "**Cache:**" sentence in it, which is kept
 _PARAGRAPH = re.compile(re.escape(RUNTIME_MARK) + r".*?(?=\n\s*\n|\Z|\s\*\*Cache:\*\*)", re.S)
-_MEASURED = re.compile(
-    r"cold (?P<cold>[\d ]+(?:min|s)[\d s]*) with .*?warm (?P<warm>[\d ]+(?:min|s)[\d s]*) once", re.S
-)
+_DURATION = r"\d+ (?:min \d+ s|s)"
+_COLD = re.compile(rf"cold (?P<cold>{_DURATION}) with")
+_WARM = re.compile(rf"warm (?P<warm>{_DURATION}) (?:once|with)")
 
 __all__ = [
     "RUNTIME_MARK",
@@ -83,19 +89,25 @@ def execute_notebook(path: Path, cache: Path, timeout_s: int = 1800):
     return notebook, seconds
 
 
-def measure_runtimes(notebooks=None, save_warm: bool = False, log=print) -> dict:
+def measure_runtimes(notebooks=None, save_warm: bool = False, warm_only: bool = False, log=print) -> dict:
     """Cold and warm seconds of each notebook (default: all of ``notebooks/``); ``save_warm``
-    writes each warm run over its notebook (the committed, executed version)."""
+    writes each warm run over its notebook (the committed, executed version). ``warm_only``: one
+    run with the data cache as it is (``cold_s`` None)."""
     paths = [Path(p) for p in notebooks] if notebooks else sorted(NOTEBOOKS.glob("*.ipynb"))
     results = {}
     for path in paths:
-        with tempfile.TemporaryDirectory(prefix="c2f-cold-cache-") as cache:
-            _, cold = execute_notebook(path, Path(cache))
-            executed, warm = execute_notebook(path, Path(cache))
+        if warm_only:
+            cold = None
+            executed, warm = execute_notebook(path, default_cache_root())
+        else:
+            with tempfile.TemporaryDirectory(prefix="c2f-cold-cache-") as cache:
+                _, cold = execute_notebook(path, Path(cache))
+                executed, warm = execute_notebook(path, Path(cache))
         if save_warm:
             path.write_text(nbformat.writes(executed) + "\n")
-        results[path.stem] = {"cold_s": round(cold, 1), "warm_s": round(warm, 1)}
-        log(f"{path.stem}: cold {format_duration(cold)}, warm {format_duration(warm)}")
+        results[path.stem] = {"cold_s": None if cold is None else round(cold, 1), "warm_s": round(warm, 1)}
+        cold_text = "not measured" if cold is None else format_duration(cold)
+        log(f"{path.stem}: cold {cold_text}, warm {format_duration(warm)}")
     return results
 
 
@@ -107,26 +119,32 @@ def write_runtime_headers(results: dict, notebooks_dir: Path = NOTEBOOKS) -> Non
         header = notebook.cells[0]
         if _PARAGRAPH.search(header.source) is None:
             raise C2FError(f"{path.name}: its first cell has no paragraph starting {RUNTIME_MARK}")
-        cold_note = (
-            "(it needs nothing cached)"
-            if row["cold_s"] <= (1 + CACHED_NOTHING_SHARE) * row["warm_s"]
-            else "(it renders and trains what it needs there)"
-        )
-        text = HEADER.format(
-            cold=format_duration(row["cold_s"]), warm=format_duration(row["warm_s"]), cold_note=cold_note
-        )
+        if row["cold_s"] is None:
+            text = WARM_ONLY_HEADER.format(warm=format_duration(row["warm_s"]))
+        else:
+            nothing_cached = row["cold_s"] <= (1 + CACHED_NOTHING_SHARE) * row["warm_s"]
+            cold_note = "(it needs nothing cached)" if nothing_cached else "(it renders and trains what it needs there)"
+            text = HEADER.format(
+                cold=format_duration(row["cold_s"]), warm=format_duration(row["warm_s"]), cold_note=cold_note
+            )
         found = _PARAGRAPH.search(header.source)
         header.source = header.source[: found.start()] + text + header.source[found.end() :]
         path.write_text(nbformat.writes(notebook) + "\n")
 
 
 def header_runtimes(path: Path) -> dict:
-    """The cold and warm seconds a notebook's header states."""
-    header = json.loads(Path(path).read_text())["cells"][0]
-    match = _MEASURED.search("".join(header["source"]))
-    if not match:
+    """The cold and warm seconds a notebook's header states (cold None where it says it was not
+    measured)."""
+    header = "".join(json.loads(Path(path).read_text())["cells"][0]["source"])
+    found = _PARAGRAPH.search(header)
+    warm = _WARM.search(found.group(0)) if found else None
+    if warm is None:
         raise C2FError(f"{Path(path).name}: no measured runtime paragraph in its header")
-    return {"cold_s": parse_duration(match.group("cold")), "warm_s": parse_duration(match.group("warm"))}
+    cold = _COLD.search(found.group(0))
+    return {
+        "cold_s": parse_duration(cold.group("cold")) if cold else None,
+        "warm_s": parse_duration(warm.group("warm")),
+    }
 
 
 def executed_span_s(path: Path) -> float:
