@@ -106,11 +106,12 @@ def lab_settings(folder: Path) -> Path:
 
 
 def lab_config(folder: Path) -> Path:
-    """A Jupyter config folder whose page config disables nbgrader's JupyterLab extension: the
-    course extra installs it, and a student's JupyterLab without nbgrader is what this test opens."""
+    """A Jupyter config folder whose page config disables nbgrader's JupyterLab extension (the
+    course extra installs it; a student's JupyterLab without nbgrader is what this test opens) and
+    exposes the application as ``window.jupyterapp``, whose commands the test runs."""
     page_config = folder / "labconfig" / "page_config.json"
     page_config.parent.mkdir(parents=True, exist_ok=True)
-    page_config.write_text(json.dumps({"disabledExtensions": {"@jupyter/nbgrader": True}}))
+    page_config.write_text(json.dumps({"disabledExtensions": {"@jupyter/nbgrader": True}, "exposeAppInBrowser": True}))
     return folder
 
 
@@ -201,11 +202,13 @@ def wait_for_kernel(server, name: str, timeout: float = SERVER_START_S):
 
 
 def run_all_cells(page, server, name: str):
-    """Run > Run All Cells from JupyterLab's menu bar, then wait until no cell is queued or running
+    """JupyterLab's Run All Cells command (the Run menu's item), then wait until no cell is queued or running
     (``[*]``) and the kernel is idle."""
     kernel = wait_for_kernel(server, name)
-    page.get_by_role("menuitem", name="Run", exact=True).click()
-    page.get_by_role("menuitem", name="Run All Cells", exact=True).click()  # waits while it is disabled
+    # the command the menu's Run > Run All Cells runs (that menu item stopped answering playwright's
+    # role locator once the course extra's packages were installed; the command is what it runs)
+    page.wait_for_function("() => window.jupyterapp && window.jupyterapp.commands.isEnabled('notebook:run-all-cells')")
+    page.evaluate("() => window.jupyterapp.commands.execute('notebook:run-all-cells')")
     # the outputs were cleared: a prompt other than "[ ]:" says the run has begun
     page.wait_for_function(
         f"() => [...document.querySelectorAll({CODE_PROMPTS!r})].some(p => /[*0-9]/.test(p.textContent))"
