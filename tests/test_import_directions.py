@@ -21,7 +21,7 @@ LAYERS = (
     ("c2f.train",),
     ("c2f.deploy", "c2f.deploy.*"),
     ("c2f.predictor", "c2f.viz"),
-    ("c2f.study", "c2f.study.*"),
+    ("c2f.study", "c2f.study.*", "c2f.course", "c2f.course.*"),
     ("c2f.cli", "c2f.cli.*", "c2f.__main__"),
 )
 OPTIONAL = ("onnx", "onnxruntime", "openvino", "nncf", "pycolmap")
@@ -85,7 +85,7 @@ def test_training_loads_no_wing_and_no_optional_package():
     probe = (
         "import sys, c2f.train\n"
         "print(' '.join(sorted(m for m in sys.modules if m.split('.')[0] in "
-        f"{OPTIONAL!r} or m.startswith(('c2f.deploy', 'c2f.study', 'c2f.cli')))))"
+        f"{OPTIONAL!r} or m.startswith(('c2f.deploy', 'c2f.study', 'c2f.course', 'c2f.cli')))))"
     )
     loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout.split()
     assert loaded == []
