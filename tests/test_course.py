@@ -25,15 +25,12 @@ from c2f.course.assignments import (
     points_markdown,
     solution_region,
 )
-from c2f.course.runtimes import executed_span_s
 from c2f.errors import C2FError
 
 README = NOTEBOOKS.parent / "README.md"
 
 SERIES = [stem for stem in assignment_ids() if stem[:2].isdigit()]  # 01 … 08: the appendix has no exercises
 MARKERS = (BEGIN_SOLUTION, END_SOLUTION, BEGIN_HIDDEN, END_HIDDEN)
-QUICK_S = 30.0  # the committed warm run's cells, in seconds
-QUICK = [stem for stem in SERIES if executed_span_s(NOTEBOOKS / f"{stem}.ipynb") < QUICK_S]
 
 
 def _meta(cell) -> dict:
@@ -158,13 +155,36 @@ def _autograded(grades) -> dict:
     return {grade.grade_id: (grade.score, grade.max_score) for grade in grades if grade.kind == "autograded"}
 
 
+ANSWER_KINDS = ("unfilled", "wrong", "right")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("stem", SERIES)
-def test_the_unfilled_release_scores_zero_on_every_autograded_cell_and_runs_to_the_end(course, stem):
+def test_an_unfilled_or_wrong_answer_scores_zero_on_its_cell_a_right_one_full_marks_and_the_notebook_runs_on(
+    course, stem, tmp_path
+):
+    """One submission a notebook, its answer cells in turn left as released (the stub), filled with
+    the cell's deliberate mistake, and filled with the worked solution; the turn starts one further
+    in each notebook, so that every notebook grades all three kinds. Each answer costs or earns its
+    own cell's points and nothing else's, and no cell outside the exercises fails: a student who
+    skips or botches one exercise still gets the rest graded. One execution a notebook, so that the
+    series is executed once here (and once by nbval)."""
     root, _ = course
-    grades = grade_submission(root, stem, root / "release" / stem / f"{stem}.ipynb")
-    scores = _autograded(grades)
-    assert scores and all(score == 0 for score, _ in scores.values()), scores
+    source, release = _source(stem), nbformat.read(root / "release" / stem / f"{stem}.ipynb", 4)
+    filled = {"unfilled": release, "wrong": filled_release(release, source, "wrong")}
+    filled["right"] = submission = filled_release(release, source, "solution")
+    answers = [i for i, cell in enumerate(release.cells) if _is_answer(cell)]
+    offset = SERIES.index(stem)
+    kinds = {index: ANSWER_KINDS[(k + offset) % len(ANSWER_KINDS)] for k, index in enumerate(answers)}
+    for index, kind in kinds.items():
+        submission.cells[index] = filled[kind].cells[index]
+    path = tmp_path / f"{stem}.ipynb"
+    path.write_text(nbformat.writes(submission))
+    scores = _autograded(grade_submission(root, stem, path))
+    assert len(scores) == len(answers), scores
+    for index, kind in kinds.items():
+        score, max_score = scores[_meta(release.cells[index + 1])["grade_id"]]
+        assert score == (max_score if kind == "right" else 0), f"{stem} cell {index}: {score} of {max_score} ({kind})"
     graded = nbformat.read(root / "autograded" / "student" / stem / f"{stem}.ipynb", 4)
     for index, cell in enumerate(graded.cells):
         if cell.cell_type != "code":
@@ -172,28 +192,3 @@ def test_the_unfilled_release_scores_zero_on_every_autograded_cell_and_runs_to_t
         assert cell.execution_count is not None, f"{stem} cell {index} never ran: the notebook stopped"
         errors = [o for o in cell.outputs if o.output_type == "error"]
         assert not errors or _meta(cell), f"{stem} cell {index} failed outside the exercises: {errors[0].ename}"
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("stem", QUICK)
-def test_a_wrong_answer_scores_zero_on_its_cell_and_a_right_one_full_marks(course, stem, tmp_path):
-    """One submission, its answers alternately wrong and right: a wrong answer costs its own cell
-    and nothing else. Run on the notebooks that execute in under QUICK_S (the others' wrong answers
-    were checked when their exercises were written; a second execution of 04, 07 and 08 would add
-    minutes to CI for the same property)."""
-    root, _ = course
-    source, release = _source(stem), nbformat.read(root / "release" / stem / f"{stem}.ipynb", 4)
-    submission = filled_release(release, source, "solution")
-    wrong = filled_release(release, source, "wrong")
-    answers = [i for i, cell in enumerate(release.cells) if _is_answer(cell)]
-    for k, index in enumerate(answers):
-        if k % 2 == 0:
-            submission.cells[index] = wrong.cells[index]
-    path = tmp_path / f"{stem}.ipynb"
-    path.write_text(nbformat.writes(submission))
-    scores = _autograded(grade_submission(root, stem, path))
-    for k, index in enumerate(answers):
-        test_id = _meta(release.cells[index + 1])["grade_id"]
-        score, max_score = scores[test_id]
-        kind = "wrong" if k % 2 == 0 else "right"
-        assert score == (0 if kind == "wrong" else max_score), f"{stem} {test_id}: {score} of {max_score} ({kind})"
