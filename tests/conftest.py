@@ -4,6 +4,7 @@ import contextlib
 import importlib
 import io
 import os
+import shutil
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -59,6 +60,36 @@ def need_extra(module: str, extra: str):
         if os.environ.get("C2F_REQUIRE_EXTRAS") == "1":
             pytest.fail(f"{message}, and C2F_REQUIRE_EXTRAS=1: CI installs every extra")
         pytest.skip(message, allow_module_level=True)
+
+
+def chromium_executable() -> str:
+    """The system's Chromium (Debian's ``chromium``), else one a user installed for playwright; skip
+    without either (no test downloads one)."""
+    sync_api = need_extra("playwright.sync_api", "dev")
+    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
+        if path := shutil.which(name):
+            return path
+    with sync_api.sync_playwright() as playwright:
+        bundled = playwright.chromium.executable_path  # where `playwright install` would put it
+    if Path(bundled).is_file():
+        return bundled
+    pytest.skip("no Chromium found (install the system package `chromium`); the browser tests need one")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """A headless Chromium driven by playwright, for the module's tests; closed after them."""
+    executable = chromium_executable()
+    sync_api = need_extra("playwright.sync_api", "dev")
+    with sync_api.sync_playwright() as playwright:
+        # small /dev/shm in containers crashes Chromium's renderer otherwise
+        browser = playwright.chromium.launch(
+            executable_path=executable, headless=True, args=["--disable-dev-shm-usage"]
+        )
+        try:
+            yield browser
+        finally:
+            browser.close()
 
 
 @pytest.fixture

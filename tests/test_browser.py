@@ -27,7 +27,7 @@ from conftest import REPO_ROOT, need_extra
 
 pytestmark = pytest.mark.slow  # a JupyterLab and a browser: minutes
 
-sync_api = need_extra("playwright.sync_api", "dev")
+need_extra("playwright.sync_api", "dev")  # the whole module skips without playwright
 
 NOTEBOOKS = ["02_centroid_clustering.ipynb", "06_attention_visualization.ipynb"]
 SERVER_START_S = 180  # JupyterLab's first start on two busy cores is slow
@@ -37,18 +37,6 @@ RUN_ALL_S = 1800
 REDRAW_S = 120
 CODE_PROMPTS = ".jp-Notebook .jp-CodeCell .jp-InputPrompt"
 STDERR = '.jp-OutputArea-output[data-mime-type="application/vnd.jupyter.stderr"]'
-
-
-def chromium_executable() -> str:
-    """The system's Chromium, else one a user installed for playwright; skip without either."""
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
-        if path := shutil.which(name):
-            return path
-    with sync_api.sync_playwright() as playwright:
-        bundled = playwright.chromium.executable_path  # where `playwright install` would put it
-    if Path(bundled).is_file():
-        return bundled
-    pytest.skip("no Chromium found (install the system package `chromium`); the browser test needs one")
 
 
 def free_port() -> int:
@@ -174,20 +162,6 @@ def server(tmp_path_factory):
         yield server
     finally:
         stop(process)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    executable = chromium_executable()
-    with sync_api.sync_playwright() as playwright:
-        # small /dev/shm in containers crashes Chromium's renderer otherwise
-        browser = playwright.chromium.launch(
-            executable_path=executable, headless=True, args=["--disable-dev-shm-usage"]
-        )
-        try:
-            yield browser
-        finally:
-            browser.close()
 
 
 def wait_for_kernel(server, name: str, timeout: float = SERVER_START_S):

@@ -14,7 +14,6 @@ import hashlib
 import http.server
 import json
 import re
-import shutil
 import threading
 from pathlib import Path
 
@@ -167,20 +166,6 @@ def test_a_notebook_with_an_error_output_fails_the_build_naming_the_notebook_and
 # --- the built site in Chromium ---------------------------------------------------------------
 
 
-def chromium_executable() -> str:
-    """The system's Chromium (Debian's ``chromium``), else one a user installed for playwright; skip
-    without either (this test never downloads one)."""
-    sync_api = need_extra("playwright.sync_api", "dev")
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
-        if path := shutil.which(name):
-            return path
-    with sync_api.sync_playwright() as playwright:
-        bundled = playwright.chromium.executable_path
-    if Path(bundled).is_file():
-        return bundled
-    pytest.skip("no Chromium found (install the system package `chromium`); the browser test needs one")
-
-
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
     """The site, built once with Jupyter Book (and MathJax from sphinx-mathjax-offline)."""
@@ -206,21 +191,6 @@ def server(site):
     finally:
         httpd.shutdown()
         httpd.server_close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    executable = chromium_executable()
-    sync_api = need_extra("playwright.sync_api", "dev")
-    with sync_api.sync_playwright() as playwright:
-        # small /dev/shm in containers crashes Chromium's renderer otherwise
-        browser = playwright.chromium.launch(
-            executable_path=executable, headless=True, args=["--disable-dev-shm-usage"]
-        )
-        try:
-            yield browser
-        finally:
-            browser.close()
 
 
 @pytest.fixture(scope="module")

@@ -32,6 +32,22 @@ def test_t_interval_is_the_textbook_formula():
         t_interval([1.0, float("nan")])
 
 
+@pytest.mark.parametrize("statistic", [average_of_scene_medians, average_of_scene_means])
+def test_the_all_resamples_at_once_bootstrap_equals_one_resample_at_a_time(statistic):
+    """The per-scene statistics are bootstrapped for all resamples at once; a wrapper the module does
+    not know takes the one-resample-at-a-time path. Uneven, interleaved scenes, three seeds, and more
+    resamples than one batch holds."""
+    rng = np.random.default_rng(3)
+    scenes = rng.permutation(np.repeat(np.arange(5), [7, 30, 12, 41, 3]))
+    a = rng.gamma(2.0, 1.0, (3, len(scenes)))
+    b = a + rng.normal(0.2, 0.5, a.shape)
+    at_once = paired_bootstrap_interval(a, b, scenes, resamples=600, statistic=statistic)
+    one_by_one = paired_bootstrap_interval(a, b, scenes, resamples=600, statistic=lambda e, ids: statistic(e, ids))
+    assert at_once.estimate == one_by_one.estimate
+    assert (at_once.low, at_once.high) == pytest.approx((one_by_one.low, one_by_one.high), abs=1e-12)
+    assert at_once.low < at_once.high
+
+
 def test_paired_bootstrap_of_a_constant_shift_is_that_shift():
     rng = np.random.default_rng(0)
     scenes = np.repeat([0, 1, 2], [7, 5, 9])

@@ -21,6 +21,7 @@ a difference is not evidence of parity; only a narrow interval near zero is.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -102,22 +103,44 @@ def paired_bootstrap_interval(
             f"{errors_a.shape}, {errors_b.shape} and scene ids {scene_ids.shape}"
         )
 
-    def difference(rows) -> float:
-        ids = scene_ids[rows]
-        return float(
-            np.mean(
-                [statistic(a[rows], ids) - statistic(b[rows], ids) for a, b in zip(errors_a, errors_b, strict=True)]
-            )
-        )
-
     rng = np.random.default_rng(seed)
     rows_of = [np.nonzero(scene_ids == scene)[0] for scene in np.unique(scene_ids)]
-    draws = np.empty(resamples)
-    for index in range(resamples):
-        draws[index] = difference(np.concatenate([rng.choice(rows, size=len(rows), replace=True) for rows in rows_of]))
+    # every resample's rows, scene after scene: (resamples, images)
+    drawn = np.array(
+        [np.concatenate([rng.choice(rows, size=len(rows), replace=True) for rows in rows_of]) for _ in range(resamples)]
+    )
+    if statistic in _PER_SCENE:
+        draws = _batched_difference(errors_a, errors_b, drawn, [len(rows) for rows in rows_of], _PER_SCENE[statistic])
+    else:
+        draws = np.array([_difference(errors_a, errors_b, scene_ids, rows, statistic) for rows in drawn])
     low, high = np.quantile(draws, [0.5 - confidence / 2, 0.5 + confidence / 2])
-    estimate = difference(np.arange(len(scene_ids)))
+    estimate = _difference(errors_a, errors_b, scene_ids, np.arange(len(scene_ids)), statistic)
     return Interval(estimate, float(low), float(high), errors_a.shape[1], confidence)
+
+
+#: The statistics that reduce each scene's values and average the scenes: their bootstrap is
+#: computed for all resamples at once (the same numbers as one resample at a time, minutes faster).
+_PER_SCENE = {average_of_scene_medians: np.median, average_of_scene_means: np.mean}
+_CHUNK = 256  # resamples reduced at once: bounds the memory to seeds × 256 × a scene's images
+
+
+def _difference(errors_a, errors_b, scene_ids, rows, statistic) -> float:
+    """``statistic`` of a minus b on the images ``rows``, averaged over the seeds (the rows of a and b)."""
+    ids = scene_ids[rows]
+    pairs = zip(errors_a, errors_b, strict=True)
+    return float(np.mean([statistic(a[rows], ids) - statistic(b[rows], ids) for a, b in pairs]))
+
+
+def _batched_difference(errors_a, errors_b, drawn, scene_sizes, reduce) -> np.ndarray:
+    """:func:`_difference` of every resample (row of ``drawn``, its images scene after scene in
+    blocks of ``scene_sizes``) for a per-scene ``reduce`` averaged over scenes."""
+    blocks = list(itertools.pairwise(np.cumsum([0, *scene_sizes])))
+
+    def statistic(errors, rows):  # seeds × resamples
+        return np.mean([reduce(errors[:, rows[:, lo:hi]], axis=-1) for lo, hi in blocks], axis=0)
+
+    chunks = [drawn[start : start + _CHUNK] for start in range(0, len(drawn), _CHUNK)]
+    return np.concatenate([(statistic(errors_a, rows) - statistic(errors_b, rows)).mean(axis=0) for rows in chunks])
 
 
 #: What the paper says about a difference a − b: lower ("negative"), higher ("positive"), or
