@@ -21,6 +21,8 @@ Deviations from ``efficientnet_pytorch`` (same weights, same outputs at 224x224)
   BatchNorms folded into the convolutions, channels-last, under ``no_grad``
   (:meth:`EfficientNetBackbone.frozen_prefix`): the same function up to float rounding (the
   endpoints within 2e-5 of their largest value, tested), and fewer passes over the largest maps.
+- The 5x5 depthwise weights' gradients are taken in strips three taps wide on the CPU
+  (:mod:`c2f.depthwise`): oneDNN's fast kernel, the same sums in another order.
 """
 
 import copy
@@ -33,6 +35,7 @@ from torch.nn import functional as F
 
 from c2f.checkpoint import load_file, state_dict_in
 from c2f.data import IMAGENET_MEAN, IMAGENET_STD
+from c2f.depthwise import depthwise_conv2d
 from c2f.errors import C2FError, at
 
 BATCH_NORM_EPS = 1e-3
@@ -162,11 +165,13 @@ class SamePaddingConv2d(nn.Conv2d):
     def forward(self, x):
         top, bottom = same_padding(x.shape[-2], self.kernel_size[0], self.stride[0], self.dilation[0])
         left, right = same_padding(x.shape[-1], self.kernel_size[1], self.stride[1], self.dilation[1])
-        if top == bottom and left == right:
-            # Symmetric (every stride-1 conv, odd kernels): let the convolution pad, no copy.
-            return F.conv2d(x, self.weight, self.bias, self.stride, (top, left), self.dilation, self.groups)
-        x = F.pad(x, (left, right, top, bottom))
-        return F.conv2d(x, self.weight, self.bias, self.stride, 0, self.dilation, self.groups)
+        padding = (top, left)
+        if top != bottom or left != right:
+            x, padding = F.pad(x, (left, right, top, bottom)), (0, 0)
+        # else symmetric (every stride-1 conv, odd kernels): the convolution pads, no copy
+        if self.groups == self.in_channels == self.out_channels and self.dilation == (1, 1):
+            return depthwise_conv2d(x, self.weight, self.bias, self.stride, padding)
+        return F.conv2d(x, self.weight, self.bias, self.stride, padding, self.dilation, self.groups)
 
 
 def drop_connect(x, rate, training):
@@ -367,8 +372,7 @@ class EfficientNetBackbone(_EfficientNetTrunk):
         key = tuple((t.data_ptr(), t._version, t.device) for m in parts for t in (*m.parameters(), *m.buffers()))
         cached = self.__dict__.get("_frozen_prefix_cache")
         if cached is None or cached[0] != key:
-            prefix = _FrozenPrefix(self, count)
-            self.__dict__["_frozen_prefix_cache"] = (key, prefix)
+            self.__dict__["_frozen_prefix_cache"] = (key, _FrozenPrefix(self, count))
         return self.__dict__["_frozen_prefix_cache"][1], count
 
 
@@ -384,7 +388,14 @@ def _is_frozen(modules) -> bool:
 
 
 class _FrozenPrefix(nn.Module):
-    """The stem and the first ``count`` blocks of a trunk, BatchNorms folded, channels-last."""
+    """The stem and the first ``count`` blocks of a trunk, BatchNorms folded, channels-last.
+
+    A block whose depthwise convolution pads unevenly (stride 2 on an even map: 0 before, 1
+    after) pads its expansion's input instead of the expanded map, and zeroes that border after
+    the activation: the same numbers (a 1x1 convolution computes every pixel on its own) for a
+    sixth of the copying, the zero-filled copy of a 96-channel map being the largest memory
+    traffic of the prefix (README, "Training on a CPU").
+    """
 
     def __init__(self, trunk, count):
         super().__init__()
@@ -400,10 +411,33 @@ class _FrozenPrefix(nn.Module):
         self.to(memory_format=torch.channels_last).eval().requires_grad_(False)
 
     def forward(self, images):
-        x = self._activation(self._bn0(self._conv_stem(self.input_renormalisation(images))))
+        x = self._activation(self._conv_stem(self.input_renormalisation(images)))
         for block in self._blocks:
-            x = block(x)
+            x = _padded_before_expansion(block, x) if _pads_unevenly(block, x) else block(x)
         return x
+
+
+def _pads_unevenly(block, x) -> bool:
+    spec = block.spec
+    if spec.expand_ratio == 1 or spec.has_identity_skip:
+        return False
+    vertical = same_padding(x.shape[-2], spec.kernel_size, spec.stride)
+    horizontal = same_padding(x.shape[-1], spec.kernel_size, spec.stride)
+    return vertical[0] != vertical[1] or horizontal[0] != horizontal[1]
+
+
+def _padded_before_expansion(block, x):
+    """A folded block (expand, depthwise, project; no skip) with the depthwise padding moved
+    before the expansion: the border the expansion computes from zeros is zeroed again."""
+    depthwise = block._depthwise_conv
+    height, width = x.shape[-2:]
+    top, bottom = same_padding(height, depthwise.kernel_size[0], depthwise.stride[0])
+    left, right = same_padding(width, depthwise.kernel_size[1], depthwise.stride[1])
+    x = block._activation(block._expand_conv(F.pad(x, (left, right, top, bottom))))
+    x[:, :, :top], x[:, :, top + height :] = 0, 0
+    x[:, :, :, :left], x[:, :, :, left + width :] = 0, 0
+    x = block._activation(F.conv2d(x, depthwise.weight, depthwise.bias, depthwise.stride, 0, 1, depthwise.groups))
+    return block._project_conv(x)
 
 
 class EfficientNetClassifier(_EfficientNetTrunk):

@@ -19,8 +19,10 @@ Deviations from the authors' code (none changes the outputs for the same weights
 - Dropout (:func:`dropout`) draws its mask from 16 random bits per element on the CPU, about
   four times cheaper than ``torch.bernoulli_`` there; a weight is kept with probability
   ``round(keep·2^16) / 2^16`` (within 2^-17 of ``1 - p``) and scaled by its inverse. Other
-  devices use ``F.dropout``. Attention dropout in training then runs softmax, mask and product
-  as three operations (what ``F.scaled_dot_product_attention`` does on the CPU with dropout).
+  devices use ``F.dropout``. Training on the CPU runs attention as softmax, (mask) and product,
+  with or without attention dropout: faster there than the fused kernel at c2f's sizes (the
+  ``bench`` preset's 196-token encoder: forward and backward 12.8 against 14.7 ms), equal to it
+  up to float rounding.
 - No padding masks (theirs are all False for equal-sized images); module names say what they are
   (``cross_attn``, ``self_attn_norm``, ...: ``c2f.official`` maps the keys); the 2-D learned
   positional encoding lives here, not in the backbone wrapper.
@@ -48,7 +50,8 @@ def dropout(x, p: float, training: bool):
     # four 16-bit draws from each 64-bit one: the generator's cost, not bernoulli_'s, sets the time
     words = torch.empty((x.numel() + 3) // 4, dtype=torch.int64).random_(-(2**63), 2**63 - 1)
     kept = words.view(torch.int16)[: x.numel()].view(x.shape) < kept_levels - MASK_LEVELS // 2
-    return x * (kept.to(x.dtype) * (MASK_LEVELS / kept_levels))
+    mask = torch.where(kept, MASK_LEVELS / kept_levels, 0.0)  # one pass: 1 / keep or 0
+    return x * (mask if mask.dtype == x.dtype else mask.to(x.dtype))
 
 
 class Dropout(nn.Module):
@@ -149,8 +152,11 @@ class MultiHeadAttention(nn.Module):
             k = F.linear(key, self.in_proj_weight[d : 2 * d], self.in_proj_bias[d : 2 * d])
         v = F.linear(value, self.in_proj_weight[2 * d :], self.in_proj_bias[2 * d :])
         q, k, v = self._split_heads(q), self._split_heads(k), self._split_heads(v)
-        if self.training and self.dropout > 0:
-            weights = torch.softmax(q @ k.transpose(-2, -1) / math.sqrt(q.shape[-1]), dim=-1)
+        if self.training and (self.dropout > 0 or q.device.type == "cpu"):
+            # Materialised: attention dropout needs the weights, and on the CPU the three products
+            # beat the fused kernel's forward and backward at these sizes (README, "Speed"). The
+            # scale goes on q, the smaller tensor (exact for a head width of 4^n: 16, 64).
+            weights = torch.softmax((q / math.sqrt(q.shape[-1])) @ k.transpose(-2, -1), dim=-1)
             attended = dropout(weights, self.dropout, True) @ v
         else:
             attended = F.scaled_dot_product_attention(q, k, v)

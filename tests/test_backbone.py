@@ -400,6 +400,22 @@ def test_a_frozen_beginning_runs_folded_with_the_same_outputs_and_gradients():
     assert all(p.grad is None for p in model._blocks[2].parameters())
 
 
+@pytest.mark.parametrize("size", [(64, 80), (65, 81), (96, 96)])
+def test_the_folded_beginning_pads_before_the_expansion_with_the_numbers_of_padding_after_it(size):
+    # even maps: block 1's stride-2 depthwise pads 0 before and 1 after, and the prefix pads the
+    # expansion's 16-channel input instead of its 96-channel output; odd maps pad evenly
+    prefix, _ = _frozen_like_tiny().frozen_prefix()
+    images = torch.randn(2, 3, *size, generator=torch.Generator().manual_seed(size[0]))
+    images = images.contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        moved = prefix(images)
+        x = prefix._activation(prefix._conv_stem(prefix.input_renormalisation(images)))
+        for block in prefix._blocks:
+            x = block(x)  # each block as it is written, padding its expanded map
+    # measured bit-identical on AVX2 (a 1x1 convolution computes each pixel on its own)
+    torch.testing.assert_close(moved, x, rtol=0, atol=1e-6 * x.abs().max().item())
+
+
 def test_the_folded_beginning_follows_a_weight_change_and_is_not_used_when_it_trains():
     model = _frozen_like_tiny()
     first, _ = model.frozen_prefix()

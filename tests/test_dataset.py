@@ -155,6 +155,19 @@ def test_normalisation_uses_imagenet_statistics_and_denormalize_inverts_it():
     np.testing.assert_allclose(IMAGENET_STD, [0.229, 0.224, 0.225])
 
 
+def test_normalising_channel_planes_in_place_gives_the_float32_formula_bit_for_bit_and_keeps_the_input():
+    rng = np.random.default_rng(2)
+    image = rng.random((HEIGHT, WIDTH, 3), dtype=np.float32)
+    kept = image.copy()
+    mean, std = np.float32(IMAGENET_MEAN), np.float32(IMAGENET_STD)
+    formula = torch.from_numpy(((image - mean) / std).transpose(2, 0, 1).copy())
+    assert torch.equal(normalize(image), formula) and normalize(image).is_contiguous()
+    np.testing.assert_array_equal(image, kept)
+    pixel = image[:1, :1]  # a 1x1 image: its transpose is contiguous, still a copy is normalised
+    normalize(pixel)
+    np.testing.assert_array_equal(pixel, kept[:1, :1])
+
+
 # ----------------------------------------------------------------------------- geometry of the transforms
 
 

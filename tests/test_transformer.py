@@ -153,6 +153,19 @@ def test_per_head_weights_average_to_the_mean_weights():
         torch.testing.assert_close(per_head[name].mean(dim=2), mean[name])
 
 
+@pytest.mark.parametrize("heads", [4, 3])
+def test_training_attention_on_the_cpu_equals_the_fused_kernel_up_to_rounding(heads):
+    # training without attention dropout runs softmax and products on the CPU, not the fused
+    # kernel: the same function up to rounding (3 heads of 16 scale q by exactly 1/4, 4 heads of
+    # 12 by a rounded 1/sqrt(12))
+    torch.manual_seed(heads)
+    attention = MultiHeadAttention(48, heads, dropout=0.0)
+    query, key = torch.randn(2, 7, 48), torch.randn(2, 30, 48)
+    trained, _ = attention.train()(query, key, key)
+    fused, _ = attention.eval()(query, key, key)
+    torch.testing.assert_close(trained, fused, rtol=0, atol=1e-5)
+
+
 def test_dropout_only_in_training_mode():
     transformer = small_transformer(dropout=0.5)
     src, pos, query_pos = inputs()
