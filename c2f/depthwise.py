@@ -8,8 +8,8 @@ kernel on the input's columns 0.., next to that of a 5x3 kernel on its columns 2
 the fast kernel, their overlapping column written twice with the same sums.
 
 Forward and input gradient are PyTorch's own. The weight gradient is the same sum in another
-order: within 3e-6 of its largest value (``tests/test_depthwise.py``), bit-identical on the
-smallest maps.
+order: within 1e-5 of its largest value (``tests/test_depthwise.py``; measured up to 3e-6),
+bit-identical on the smallest maps.
 """
 
 import torch
