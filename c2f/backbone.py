@@ -37,6 +37,7 @@ from c2f.checkpoint import load_file, state_dict_in
 from c2f.data import IMAGENET_MEAN, IMAGENET_STD
 from c2f.depthwise import depthwise_conv2d
 from c2f.errors import C2FError, at
+from c2f.pointwise import pointwise_conv2d
 
 BATCH_NORM_EPS = 1e-3
 BATCH_NORM_MOMENTUM = 0.01
@@ -163,6 +164,8 @@ class SamePaddingConv2d(nn.Conv2d):
         super().__init__(in_channels, out_channels, kernel_size, stride=stride, padding=0, groups=groups, bias=bias)
 
     def forward(self, x):
+        if self.kernel_size == (1, 1) and self.stride == (1, 1) and self.groups == 1:
+            return pointwise_conv2d(x, self.weight, self.bias)  # no padding: one product on the CPU
         top, bottom = same_padding(x.shape[-2], self.kernel_size[0], self.stride[0], self.dilation[0])
         left, right = same_padding(x.shape[-1], self.kernel_size[1], self.stride[1], self.dilation[1])
         padding = (top, left)

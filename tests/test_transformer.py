@@ -270,3 +270,15 @@ def test_cpu_dropout_repeats_with_the_seed_and_sends_gradients_through_the_kept_
     torch.testing.assert_close(x.grad, first.detach() / x.detach(), rtol=1e-5, atol=1e-6)
     assert torch.equal(dropout(x, 0.25, False), x) and torch.equal(dropout(x, 0.0, True), x)
     assert torch.equal(dropout(x, 1.0, True), torch.zeros_like(x))
+
+
+def test_cpu_dropout_mask_is_bit_for_bit_the_where_of_its_draws():
+    from c2f.transformer import MASK_LEVELS, dropout
+
+    x = torch.rand(7, 5, 11) + 0.5
+    kept_levels = round(0.9 * MASK_LEVELS)
+    torch.manual_seed(11)
+    words = torch.empty((x.numel() + 3) // 4, dtype=torch.int64).random_(-(2**63), 2**63 - 1)
+    kept = words.view(torch.int16)[: x.numel()].view(x.shape) < kept_levels - MASK_LEVELS // 2
+    torch.manual_seed(11)
+    assert torch.equal(dropout(x, 0.1, True), x * torch.where(kept, MASK_LEVELS / kept_levels, 0.0))

@@ -2,7 +2,9 @@
 the tiny preset, recorded in ``tests/data/one_epoch_weights.json`` before the move (issue 25),
 and re-recorded once since, for deliberate changes: issue 26's CPU dropout masks (other random
 draws, so another epoch; the weights' norms moved by a median 0.05 %), channels-last training,
-the folded frozen beginning of the backbone and the fused Adam.
+the folded frozen beginning of the backbone, the fused Adam, the 5x5 depthwise weight gradients
+in strips and the trained 1x1 convolutions as matrix products (each other rounding: medians of
+0.0003 % and 0.0016 %).
 
 The data are made here from a seeded random generator and written as PNG files, not rendered,
 so that a deliberate change of the renderer does not touch the recording; what it pins is the
