@@ -1,6 +1,6 @@
 """What a re-layout of the code must not change: the weights after one deterministic epoch of
 the tiny preset, recorded in ``tests/data/one_epoch_weights.json`` before the move (issue 25),
-and re-recorded once since, for deliberate changes: issue 26's CPU dropout masks (other random
+and re-recorded since for deliberate changes: issue 26's CPU dropout masks (other random
 draws, so another epoch; the weights' norms moved by a median 0.05 %), channels-last training,
 the folded frozen beginning of the backbone, the fused Adam, the 5x5 depthwise weight gradients
 in strips and the trained 1x1 convolutions as matrix products (each other rounding: medians of
