@@ -14,9 +14,17 @@ from pathlib import Path
 import pytest
 from conftest import need_extra
 
-from c2f.data.synthetic import RENDERER_VERSION, ensure_rendered
+from c2f.data.synthetic import MANIFEST_FILE, RENDERER_VERSION, SYNTH_PRESETS, ensure_rendered, resolve_settings
 from c2f.errors import C2FError
-from c2f.study.sfm_check import MAX_MEDIAN_ERROR, MIN_REGISTERED, check_scene, format_sfm_check, sfm_check
+from c2f.study.sfm_check import (
+    FRAME_PATTERN,
+    MAX_MEDIAN_ERROR,
+    MIN_REGISTERED,
+    check_scene,
+    checked_frames,
+    format_sfm_check,
+    sfm_check,
+)
 
 need_extra("pycolmap", "sfm")
 
@@ -33,8 +41,9 @@ def tiny_check():
 def test_every_tiny_scene_registers_and_lands_on_its_rendered_poses(tiny_check):
     scenes = json.loads((ensure_rendered("tiny", 0) / "scenes.json").read_text())["scenes"]
     assert [row["scene"] for row in tiny_check["scenes"]] == [scene["name"] for scene in scenes]
+    checked = SYNTH_PRESETS["tiny"]["held_out_among"]  # the first three of its walks, the held-out one among them
     for row, scene in zip(tiny_check["scenes"], scenes, strict=True):
-        assert row["images"] == scene["frames"] == row["registered"] + row["unregistered"]
+        assert row["images"] == checked * scene["frames_per_sequence"] == row["registered"] + row["unregistered"]
         # one COLMAP thread: the same numbers every run (with more, courtyard_b varied 0.5-2.8 %)
         assert row["registered"] >= MIN_REGISTERED * row["images"], row
         assert row["median_centre_error_m"] < MAX_MEDIAN_ERROR * max(scene["extent_m"]), row
@@ -68,7 +77,7 @@ def test_the_check_fails_a_scene_whose_poses_do_not_belong_to_its_images(tmp_pat
     source = ensure_rendered("tiny", 0)
     data = tmp_path / "data"
     data.mkdir()
-    for name in ("camera.json", "scenes.json"):
+    for name in ("camera.json", "scenes.json", MANIFEST_FILE):
         shutil.copy(source / name, data / name)
     scene = json.loads((source / "scenes.json").read_text())["scenes"][0]["name"]
     shutil.copytree(source / scene, data / scene)
@@ -84,6 +93,18 @@ def test_the_check_fails_a_scene_whose_poses_do_not_belong_to_its_images(tmp_pat
     assert not row["passes"]
     with pytest.raises(C2FError, match="no scene 'lobby'"):
         check_scene(data, "lobby", tmp_path / "work")
+
+
+def test_the_check_reconstructs_the_first_walks_the_held_out_walk_is_drawn_from(tmp_path):
+    for number in range(1, 13):
+        (tmp_path / f"seq-{number:02d}").mkdir()
+        (tmp_path / f"seq-{number:02d}" / "frame-000000.color.png").touch()
+    tiny, bench = resolve_settings("tiny"), resolve_settings("bench")
+    assert sorted(p.parent.name for p in tmp_path.glob(checked_frames(tiny))) == ["seq-01", "seq-02", "seq-03"]
+    assert checked_frames(bench) == FRAME_PATTERN and "held_out_among" not in bench  # every walk
+    assert checked_frames(resolve_settings("tiny", sequences=2)) == FRAME_PATTERN
+    with pytest.raises(C2FError, match="at most the first 9 walks"):
+        checked_frames({**tiny, "held_out_among": 10})
 
 
 def test_the_data_readmes_tables_are_the_committed_checks():

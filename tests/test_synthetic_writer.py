@@ -207,10 +207,10 @@ def _all_files(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_same_seed_gives_identical_bytes_and_other_seeds_other_images(tmp_path):
+def test_same_seed_gives_identical_bytes_in_any_number_of_processes_and_other_seeds_other_images(tmp_path):
     settings = dict(preset="tiny", num_scenes=2, sequences=2, frames=2, width=32, height=24)
-    first = _all_files(render_dataset(tmp_path / "a", seed=5, **settings))
-    again = _all_files(render_dataset(tmp_path / "b", seed=5, **settings))
+    first = _all_files(render_dataset(tmp_path / "a", seed=5, workers=1, **settings))
+    again = _all_files(render_dataset(tmp_path / "b", seed=5, workers=3, **settings))
     assert first.keys() == again.keys() and all(first[k] == again[k] for k in first)
     other = _all_files(render_dataset(tmp_path / "c", seed=6, **settings))
     colour = [k for k in first if k.endswith(".color.png")]
@@ -219,6 +219,25 @@ def test_same_seed_gives_identical_bytes_and_other_seeds_other_images(tmp_path):
     plain = _all_files(render_dataset(tmp_path / "d", seed=5, photometric=False, **settings))
     assert all(plain[k] == first[k] for k in first if k.endswith((".depth.png", ".pose.txt", ".csv")))
     assert all(plain[k] != first[k] for k in colour)
+
+
+def test_more_training_walks_leave_the_held_out_walk_and_the_first_walks_as_they_were(tmp_path):
+    # tiny draws its held-out walk among the first three: a render with more walks adds training
+    # walks only, so its test set is the three-walk render's, byte for byte
+    assert SYNTH_PRESETS["tiny"]["held_out_among"] == 3 < SYNTH_PRESETS["tiny"]["sequences"]
+    settings = dict(preset="tiny", num_scenes=4, frames=2, width=32, height=24)
+    three = render_dataset(tmp_path / "three", seed=0, sequences=3, **settings)
+    six = render_dataset(tmp_path / "six", seed=0, sequences=6, **settings)
+    old, new = _all_files(three), _all_files(six)
+    walks = [k for k in old if "/seq-" in k]
+    assert walks and all(new[k] == old[k] for k in walks)
+    assert all(new[k] == old[k] for k in old if k.endswith("TestSplit.txt"))
+    assert (six / "test.csv").read_bytes() == (three / "test.csv").read_bytes()
+    train_old, train_new = read_labels(three / "train.csv"), read_labels(six / "train.csv")
+    assert set(train_old.img_path) < set(train_new.img_path)
+    assert len(train_new.img_path) == 4 * 5 * 2 and len(train_old.img_path) == 4 * 2 * 2
+    for scene in _scenes(six):
+        assert len(scene["train_sequences"]) == 5 and scene["test_sequences"][0] in ("seq-01", "seq-02", "seq-03")
 
 
 def test_a_previous_render_is_replaced_and_a_foreign_folder_refused(tmp_path):

@@ -14,7 +14,10 @@ texture sliding over a face) fails the second; one whose surfaces give SIFT noth
 to fails the first, as ours did before its surfaces got :func:`~c2f.data.synthetic.textures.
 surface_detail`. Each scene: its frames of every sequence, exhaustive matching (the sequences
 of a scene meet only across walks), the known camera and :data:`~c2f.data.reconstruct.
-SMALL_IMAGE_MIN_INLIERS`.
+SMALL_IMAGE_MIN_INLIERS`. Where a preset draws its held-out walk among its first few
+(``tiny``: 3 of 22, see :data:`~c2f.data.synthetic.SYNTH_PRESETS`), only those first walks:
+the others are more walks of the same renderer, and exhaustive matching grows with the square
+of the frames.
 
 One COLMAP thread by default (:data:`DETERMINISTIC_THREADS`): with a fixed seed the check then
 gives the same numbers run after run. With more threads it is faster but not repeatable, and on
@@ -34,7 +37,7 @@ import numpy as np
 from c2f.data.colmap import prepare_colmap, similarity_align
 from c2f.data.reconstruct import SMALL_IMAGE_MIN_INLIERS, parse_camera, reconstruct
 from c2f.data.sevenscenes import prepare_7scenes
-from c2f.data.synthetic import RENDERER_VERSION, ensure_rendered, resolve_settings, scene_name
+from c2f.data.synthetic import MANIFEST_FILE, RENDERER_VERSION, ensure_rendered, resolve_settings, scene_name
 from c2f.errors import C2FError
 from c2f.geometry import orientation_error_deg
 
@@ -58,20 +61,24 @@ def check_scene(
     described = {entry["name"]: entry for entry in json.loads((data_root / "scenes.json").read_text())["scenes"]}
     if scene not in described:
         raise C2FError(f"{data_root}: no scene '{scene}' (it has {', '.join(described)})")
+    manifest = data_root / MANIFEST_FILE
+    if not manifest.is_file():
+        raise C2FError(f"{manifest}: missing; the check reads a synthetic render's settings (python -m c2f synth)")
+    pattern = checked_frames(json.loads(manifest.read_text())["settings"])
     start = time.perf_counter()
     summary = reconstruct(
         data_root / scene,
         Path(work_dir) / scene,
         camera=parse_camera(str(data_root / "camera.json")),
         matcher="exhaustive",
-        pattern=FRAME_PATTERN,
+        pattern=pattern,
         progress=log is not None,
         log=log,
         seed=seed,
         num_threads=num_threads,
         min_inliers=SMALL_IMAGE_MIN_INLIERS,
     )
-    prepared = prepare_colmap(Path(work_dir) / scene, data_root / scene, scene, pattern=FRAME_PATTERN)
+    prepared = prepare_colmap(Path(work_dir) / scene, data_root / scene, scene, pattern=pattern)
     posed = prepared.labels
     truth = prepare_7scenes(data_root, scenes=[scene])
     rows = [truth.img_path.index(path) for path in posed.img_path]
@@ -101,6 +108,17 @@ def check_scene(
         "min_inliers": summary["min_inliers"],
         "seconds": time.perf_counter() - start,
     }
+
+
+def checked_frames(settings: dict) -> str:
+    """The glob (relative to a scene's folder) of the frames the check reconstructs: every walk's,
+    or those of the first ``held_out_among`` walks where a render's settings set it."""
+    among = settings.get("held_out_among", settings["sequences"])
+    if among >= settings["sequences"]:
+        return FRAME_PATTERN
+    if among > 9:
+        raise C2FError(f"held_out_among = {among}: the check reconstructs at most the first 9 walks of a scene")
+    return f"seq-0[1-{among}]/*.color.png"
 
 
 def sfm_check(

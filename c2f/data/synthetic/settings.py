@@ -14,12 +14,16 @@ RENDERER_VERSION = 4
 
 
 #: Size presets. ``scenes`` lists scene kinds (see :data:`SCENE_KINDS`); scene ``i`` is named
-#: ``<kind>_<letter i>``. ``test_sequences`` whole sequences per scene are held out for testing.
+#: ``<kind>_<letter i>``. ``test_sequences`` whole sequences per scene are held out for testing,
+#: drawn among the first ``held_out_among`` (default: all of them). ``tiny`` renders 22 walks a
+#: scene but draws its held-out walk among the first three, so its test walk and those three are
+#: the bytes a three-walk render gives: more training walks, the same test set.
 SYNTH_PRESETS: dict[str, dict] = {
     "tiny": {
         "scenes": ["office", "courtyard", "lounge", "hall"],
-        "sequences": 3,
+        "sequences": 22,
         "test_sequences": 1,
+        "held_out_among": 3,
         "frames": 48,
         "frame_stride": 4,
         "width": 128,
@@ -94,6 +98,9 @@ def resolve_settings(
     if settings["sequences"] < 2:
         raise C2FError(f"--sequences must be at least 2 (one is held out for testing), got {settings['sequences']}")
     settings["test_sequences"] = max(1, min(int(settings["test_sequences"]), settings["sequences"] - 1))
+    if "held_out_among" in settings:  # only where a preset sets it, so the others' manifests stay as they were
+        among = min(int(settings["held_out_among"]), settings["sequences"])
+        settings["held_out_among"] = max(among, settings["test_sequences"])
     if frames is not None:
         settings["frames"] = int(frames)
     if settings["frames"] < 2:

@@ -12,8 +12,12 @@ Differences from the real 7-Scenes: depth is exact and registered to the colour 
 Kinect's is noisy and from another viewpoint); images are small; scenes are boxes.
 """
 
+import functools
 import json
+import multiprocessing
+import os
 import shutil
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -36,6 +40,9 @@ from c2f.files import write_json
 #: Largest depth a 16-bit millimetre PNG can hold; 65535 marks "no depth".
 INVALID_DEPTH = 65535
 _PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 3]
+#: Below this many pixels in all (about 200 ``tiny`` frames, 7 s on one core) a render stays in
+#: one process by default: starting a worker costs about a second.
+PARALLEL_FROM_PIXELS = 2_500_000
 
 
 def render_dataset(
@@ -50,6 +57,7 @@ def render_dataset(
     photometric=None,
     progress=False,
     frame_stride=None,
+    workers=None,
 ) -> Path:
     """Render a preset's scenes into ``out_dir`` in the 7-Scenes layout and return ``out_dir``.
 
@@ -59,8 +67,9 @@ def render_dataset(
     ``synthetic.json`` (preset, seed, settings, renderer version) and ``train.csv`` / ``test.csv``
     (the labels, as :func:`~c2f.data.sevenscenes.prepare_7scenes` reads them off the folder).
     A folder holding a previous synthetic render is replaced; one with other content is
-    refused. Frames are rendered one after the other: numpy's many small operations per frame
-    gain nothing from threads, and worker processes would cost more to start than ``tiny`` takes.
+    refused. ``workers`` processes (default: one a core, at most one a walk) render whole walks:
+    numpy's many small operations per frame gain nothing from threads, and a walk's bytes come
+    from its own seeded generators, so they do not depend on the process or the count.
     """
     settings = resolve_settings(preset, num_scenes, sequences, frames, width, height, photometric, frame_stride)
     out = Path(out_dir)
@@ -71,13 +80,23 @@ def render_dataset(
     bar = None
     if progress:
         bar = tqdm(total=total, unit="frame", desc=f"synth {preset}", mininterval=0.5)
-    described = []
+    numbers = range(1, settings["sequences"] + 1)
+    walks = [(index, number) for index in range(len(settings["scenes"])) for number in numbers]
+    positions = {}
     try:
-        for index, kind in enumerate(settings["scenes"]):
-            described.append(_render_scene(out, build_scene(kind, index, seed), index, seed, settings, camera, bar))
+        with _walk_pool(workers, len(walks), total * settings["width"] * settings["height"]) as pool:
+            jobs = [(str(out), settings, seed, index, number) for index, number in walks]
+            for walk, walk_positions in zip(walks, pool.map(_render_walk, jobs), strict=True):
+                positions[walk] = walk_positions
+                if bar is not None:
+                    bar.update(settings["frames"])
     finally:
         if bar is not None:
             bar.close()
+    described = [
+        _describe_scene(out, _scene_and_targets(kind, index, seed)[0], index, seed, settings, positions)
+        for index, kind in enumerate(settings["scenes"])
+    ]
 
     write_json(out / "camera.json", camera.as_json(), indent=2, sort_keys=True)
     write_json(
@@ -98,21 +117,59 @@ def render_dataset(
     return out
 
 
-def _render_scene(out: Path, scene: Scene, index: int, seed: int, settings: dict, camera: Camera, bar) -> dict:
-    """Every sequence of one scene, its split files; returns its ``scenes.json`` entry."""
+class _InProcess:
+    """What :func:`_walk_pool` gives for one worker: ``map`` in this process."""
+
+    def map(self, function, jobs):
+        return map(function, jobs)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _walk_pool(workers, walks: int, pixels: int):
+    """A process pool of ``workers``, at most one a walk. By default one a usable core for a render
+    of at least :data:`PARALLEL_FROM_PIXELS` pixels in all, else this process alone."""
+    if workers is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        workers = cores if pixels >= PARALLEL_FROM_PIXELS else 1
+    workers = max(1, min(int(workers), walks))
+    if workers == 1:
+        return _InProcess()
+    # spawn, not fork: the caller may hold torch's thread pools (a notebook kernel, a test run)
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+@functools.lru_cache(maxsize=4)
+def _scene_and_targets(kind: str, index: int, seed: int) -> tuple[Scene, np.ndarray]:
+    """A scene and its look-at targets, built once per process (a walk of each scene needs both)."""
+    scene = build_scene(kind, index, seed)
+    return scene, look_targets(scene, keyed_rng(seed, index, LOOK_TARGETS))
+
+
+def _render_walk(job) -> np.ndarray:
+    """Every frame of walk ``number`` of scene ``index`` (one job of :func:`_walk_pool`); returns
+    the camera positions."""
+    out, settings, seed, index, number = job
+    scene, targets = _scene_and_targets(settings["scenes"][index], index, seed)
+    camera = Camera.like_7scenes(settings["width"], settings["height"])
+    seq_dir = Path(out) / scene.name / f"seq-{number:02d}"
+    return _render_sequence(seq_dir, scene, index, number, seed, settings, camera, camera.rays(), targets)
+
+
+def _describe_scene(out: Path, scene: Scene, index: int, seed: int, settings: dict, positions: dict) -> dict:
+    """One scene's split files; returns its ``scenes.json`` entry."""
     count, frames = settings["sequences"], settings["frames"]
     scene_dir = out / scene.name
     numbers = list(range(1, count + 1))
-    test_draw = keyed_rng(seed, index, TEST_SPLIT).choice(numbers, settings["test_sequences"], replace=False)
+    candidates = numbers[: settings.get("held_out_among", count)]
+    test_draw = keyed_rng(seed, index, TEST_SPLIT).choice(candidates, settings["test_sequences"], replace=False)
     test = sorted(int(n) for n in test_draw)
     train = [n for n in numbers if n not in test]
-    rays = camera.rays()
-    targets = look_targets(scene, keyed_rng(seed, index, LOOK_TARGETS))
-    positions = []
-    for number in numbers:
-        seq_dir = scene_dir / f"seq-{number:02d}"
-        positions.append(_render_sequence(seq_dir, scene, index, number, seed, settings, camera, rays, targets, bar))
-    positions = np.concatenate(positions)
+    walked = np.concatenate([positions[(index, number)] for number in numbers])
     for name, split in (("TrainSplit.txt", train), ("TestSplit.txt", test)):
         (scene_dir / name).write_text("".join(f"sequence{n}\n" for n in split), encoding="utf-8", newline="\n")
     info = scene.describe()
@@ -123,7 +180,7 @@ def _render_scene(out: Path, scene: Scene, index: int, seed: int, settings: dict
             "frames": count * frames,
             "train_sequences": [f"seq-{n:02d}" for n in train],
             "test_sequences": [f"seq-{n:02d}" for n in test],
-            "camera_extent_m": [round(float(x), 3) for x in positions.max(0) - positions.min(0)],
+            "camera_extent_m": [round(float(x), 3) for x in walked.max(0) - walked.min(0)],
         }
     )
     return info
@@ -139,7 +196,6 @@ def _render_sequence(
     camera: Camera,
     rays: np.ndarray,
     targets: np.ndarray,
-    bar,
 ) -> np.ndarray:
     """Every frame of sequence ``number`` of scene ``index``; returns the camera positions."""
     frames, stride = settings["frames"], settings["frame_stride"]
@@ -157,8 +213,6 @@ def _render_sequence(
         else:
             rgb = photo.apply(view.rgb, frame, frames, keyed_rng(seed, index, SENSOR_NOISE, number, frame))
         write_frame(seq_dir / f"frame-{frame:06d}", rgb, view.depth, pose)
-        if bar is not None:
-            bar.update(1)
     return poses[:, :3, 3]
 
 
