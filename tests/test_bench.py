@@ -182,7 +182,8 @@ def test_a_profiled_step_is_the_sum_of_its_four_timed_parts():
 
 
 @pytest.mark.slow
-def test_side_by_side_runs_each_version_in_its_own_process_and_takes_the_ratio_round_by_round():
+def test_side_by_side_runs_each_version_in_its_own_process_and_takes_the_ratio_round_by_round(tmp_path):
+    from c2f.data.synthetic import SYNTH_PRESETS
     from c2f.study.side_by_side import compare_training_speed, format_side_by_side
 
     small = [f"model.{name}={value}" for name, value in SMALL_MODEL.items()]
@@ -195,5 +196,8 @@ def test_side_by_side_runs_each_version_in_its_own_process_and_takes_the_ratio_r
         assert run["images_per_s"] == pytest.approx(2 * 4 / run["seconds"])  # steps 1 -> 3: two steps timed
     assert study["ratios"] == [pytest.approx(after["images_per_s"] / before["images_per_s"])]
     assert "median ratio" in format_side_by_side(study)
+    assert study["render_settings"]["sequences"] == SYNTH_PRESETS["tiny"]["sequences"]  # both on this render
     with pytest.raises(C2FError, match="git archive no-such-revision"):
         compare_training_speed("tiny", "no-such-revision", rounds=1)
+    with pytest.raises(C2FError, match="no train.csv"):
+        compare_training_speed("tiny", "HEAD", rounds=1, data=tmp_path)

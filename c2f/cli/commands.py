@@ -154,7 +154,9 @@ def run_bench(args) -> None:
         if args.out:
             write_json(args.out, study, indent=2)
     elif args.preset and args.against:
-        study = compare_training_speed(args.preset, args.against, rounds=args.rounds, overrides=args.set)
+        study = compare_training_speed(
+            args.preset, args.against, rounds=args.rounds, overrides=args.set, data=args.data
+        )
         print(format_side_by_side(study))
         if args.out:
             write_json(args.out, study, indent=2)

@@ -215,6 +215,11 @@ def _add_bench(commands) -> None:
     )
     parser.add_argument("--rounds", type=positive_int, default=2, help="train --against: turns each (default 2)")
     parser.add_argument(
+        "--data",
+        type=Path,
+        help="train --against: the render both versions train on (default: this checkout's render of the preset)",
+    )
+    parser.add_argument(
         "--set",
         action="append",
         default=[],

@@ -94,6 +94,9 @@ def measure_runtimes(notebooks=None, save_warm: bool = False, warm_only: bool = 
     writes each warm run over its notebook (the committed, executed version). ``warm_only``: one
     run with the data cache as it is (``cold_s`` None)."""
     paths = [Path(p) for p in notebooks] if notebooks else sorted(NOTEBOOKS.glob("*.ipynb"))
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:  # before any notebook runs
+        raise C2FError(f"no notebook file {', '.join(missing)} (give paths, e.g. notebooks/01_data_loading.ipynb)")
     results = {}
     for path in paths:
         if warm_only:

@@ -6,8 +6,10 @@ turns: a shared or virtual machine drifts by tens of percent between minutes (me
 unchanged step 145-184 ms over four runs). :func:`compare_training_speed` exports ``REV`` with
 ``git archive`` into a temporary folder and then, ``rounds`` times, trains the same preset with
 the same settings once with each version, each in a fresh Python process whose ``import c2f``
-is that version's (checked). The revision gets a render cache of its own, seeded with a copy of
-this checkout's render of the preset (it re-renders only if its renderer or settings differ).
+is that version's (checked). Both versions train on one data folder: ``data`` (a render; by
+default this checkout's render of the preset), so a revision whose renderer or render settings
+differ still times the same images. The committed ``tiny`` ratios were measured on the three-walk
+render (``python -m c2f synth --preset tiny --sequences 3``), the data of the code before issue 26.
 A run reports training images per second from its first optimiser
 step to its last: loading, the steps, the epoch-end checkpoints, everything a student waits for
 after start-up. The ratio is taken round by round (new / old), so a slow minute slows both.
@@ -17,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import statistics
 import subprocess
 import sys
@@ -27,22 +28,21 @@ from io import BytesIO
 from pathlib import Path
 
 from c2f.config import apply_overrides, load_preset
-from c2f.data.synthetic import ensure_rendered
+from c2f.data.synthetic import MANIFEST_FILE, ensure_rendered
 from c2f.errors import C2FError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # Runs in either version's process: only the API both have (load_preset, apply_overrides, train
-# with on_step, ensure_rendered). It prints one JSON line.
+# with on_step). It prints one JSON line.
 DRIVER = """
 import json, sys, time
+from pathlib import Path
 import c2f
 from c2f.config import apply_overrides, load_preset
-from c2f.data.synthetic import ensure_rendered
 from c2f.train import train
-preset, overrides, out = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]
+preset, overrides, out, data = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3], Path(sys.argv[4])
 config = apply_overrides(load_preset(preset), overrides)
-data = ensure_rendered(config.synthetic, seed=config.seed)
 stamps = []
 start = time.perf_counter()
 train(config, data, data / "train.csv", out, log=None, on_step=lambda step, terms: stamps.append(time.perf_counter()))
@@ -61,13 +61,12 @@ def export_revision(revision: str, into: Path, repo=REPO_ROOT) -> Path:
     return into
 
 
-def timed_run(tree: Path, preset: str, overrides, out_dir: Path, cache: Path | None = None) -> dict:
-    """One training run of ``preset`` by the c2f of ``tree`` (its render cache ``cache``, None:
-    its default), in its own process."""
+def timed_run(tree: Path, preset: str, overrides, out_dir: Path, data: Path) -> dict:
+    """One training run of ``preset`` on ``data`` (a folder with ``train.csv``) by the c2f of
+    ``tree``, in its own process."""
     environment = {**os.environ, "PYTHONPATH": str(tree)}
-    if cache is not None:
-        environment["C2F_DATA_CACHE"] = str(cache)
-    command = [sys.executable, "-c", DRIVER, preset, json.dumps(list(overrides) + ["progress=false"]), str(out_dir)]
+    settings = json.dumps(list(overrides) + ["progress=false"])
+    command = [sys.executable, "-c", DRIVER, preset, settings, str(out_dir), str(data)]
     result = subprocess.run(command, capture_output=True, text=True, cwd=tree, env=environment)
     if result.returncode:
         raise C2FError(f"training {preset} with the c2f of {tree}: {result.stderr.strip().splitlines()[-1:]}")
@@ -78,21 +77,26 @@ def timed_run(tree: Path, preset: str, overrides, out_dir: Path, cache: Path | N
     return report
 
 
-def compare_training_speed(preset: str, against: str, rounds: int = 2, overrides=(), log=print) -> dict:
-    """Images/s of ``preset`` with this checkout and with ``against``, alternating (module docstring)."""
+def compare_training_speed(
+    preset: str, against: str, rounds: int = 2, overrides=(), log=print, data: Path | None = None
+) -> dict:
+    """Images/s of ``preset`` with this checkout and with ``against``, alternating, both on ``data``
+    (default: this checkout's render of the preset; module docstring)."""
     if rounds < 1:
         raise C2FError(f"rounds: at least 1, got {rounds}")
     config = apply_overrides(load_preset(preset), list(overrides))
-    render = ensure_rendered(config.synthetic, seed=config.seed)
+    render = Path(data) if data is not None else ensure_rendered(config.synthetic, seed=config.seed)
+    if not (render / "train.csv").is_file():
+        raise C2FError(f"{render}: no train.csv; --data takes a render (python -m c2f synth --out ...)")
+    manifest = render / MANIFEST_FILE
+    render_settings = json.loads(manifest.read_text())["settings"] if manifest.is_file() else None
     runs = {"before": [], "after": []}
     with tempfile.TemporaryDirectory(prefix="c2f-side-by-side-") as work:
         trees = {"before": export_revision(against, Path(work) / "before"), "after": REPO_ROOT}
-        caches = {"before": Path(work) / "cache", "after": None}
-        shutil.copytree(render, caches["before"] / render.name)  # a copy: the revision may re-render it
         for round_index in range(rounds):
             for version in ("before", "after"):
                 out = Path(work) / f"run-{version}-{round_index}"
-                run = timed_run(trees[version], preset, overrides, out, caches[version])
+                run = timed_run(trees[version], preset, overrides, out, render)
                 code = f"git archive {against}" if version == "before" else "this checkout"
                 runs[version].append({"code": code, **run})
                 if log is not None:
@@ -102,6 +106,7 @@ def compare_training_speed(preset: str, against: str, rounds: int = 2, overrides
         "preset": preset,
         "against": against,
         "overrides": list(overrides),
+        "render_settings": render_settings,
         "runs": runs,
         "ratios": ratios,
         "median_ratio": statistics.median(ratios),
