@@ -1,6 +1,8 @@
 """The render cache: one render per preset and seed, no half-written cache, and where it lives."""
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -8,6 +10,8 @@ import pytest
 import c2f
 from c2f.data.labels import read_labels
 from c2f.data.synthetic import SYNTH_PRESETS, cache, default_cache_root, ensure_rendered, writer
+
+LOCKS = [".synthetic-unit-seed0.lock", ".synthetic-unit-seed1.lock"]  # they stay, as the trained-run cache's do
 
 
 @pytest.fixture
@@ -46,7 +50,8 @@ def test_ensure_rendered_renders_once_per_preset_and_seed(tmp_path, unit_preset)
     other = ensure_rendered("unit", seed=1, cache_root=tmp_path)
     assert other != first and calls == [0, 1]
     assert len(read_labels(first / "train.csv")) == 2 and len(read_labels(first / "test.csv")) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([first.name, other.name])  # no temporary leftovers
+    # no temporary leftovers: the two renders and their lock files
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([first.name, other.name, *LOCKS])
     # a cache from other settings (here: another renderer version) is rendered again
     manifest = json.loads(marker.read_text())
     manifest["renderer_version"] = -1
@@ -61,7 +66,26 @@ def test_an_interrupted_render_leaves_no_cache(tmp_path, unit_preset, monkeypatc
     monkeypatch.setattr(writer, "write_frame", lambda *a, **k: crash())
     with pytest.raises(KeyboardInterrupt):
         ensure_rendered("unit", seed=0, cache_root=tmp_path)
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] == [LOCKS[0]]
+
+
+def test_processes_that_ask_for_one_render_at_once_render_it_once(tmp_path, unit_preset, monkeypatch):
+    calls, real, started = unit_preset, cache.render_dataset, threading.Event()
+
+    def slow(*args, **kwargs):
+        started.set()
+        time.sleep(0.5)  # the other caller arrives while this one renders
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cache, "render_dataset", slow)
+    results = []
+    first = threading.Thread(target=lambda: results.append(ensure_rendered("unit", seed=0, cache_root=tmp_path)))
+    first.start()
+    started.wait(timeout=30)
+    second = ensure_rendered("unit", seed=0, cache_root=tmp_path)
+    first.join()
+    assert results == [second] and (second / "synthetic.json").is_file()
+    assert calls == [0]
 
 
 def test_default_cache_root_honours_the_environment(tmp_path, monkeypatch):

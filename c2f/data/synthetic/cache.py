@@ -11,6 +11,8 @@ import shutil
 import uuid
 from pathlib import Path
 
+from filelock import FileLock
+
 from c2f.data.synthetic.settings import MANIFEST_FILE, render_manifest, resolve_settings
 from c2f.data.synthetic.writer import render_dataset
 
@@ -29,7 +31,9 @@ def ensure_rendered(preset="tiny", seed=0, cache_root=None, progress=False) -> P
     lacks it (or holds it from another renderer version or other settings).
 
     The render goes into a temporary sibling folder that is renamed into place at the end, so an
-    interrupted render never leaves a half-written cache; its ``synthetic.json`` is the marker.
+    interrupted render never leaves a half-written cache; its ``synthetic.json`` is the marker. A
+    file lock makes processes that ask for the same render at once (``pytest -n``, two notebooks)
+    render it once: the others wait and read it.
     """
     settings = resolve_settings(preset)
     root = Path(cache_root) if cache_root is not None else default_cache_root()
@@ -37,13 +41,19 @@ def ensure_rendered(preset="tiny", seed=0, cache_root=None, progress=False) -> P
     if _cache_is_valid(target, preset, seed, settings):
         return target
     root.mkdir(parents=True, exist_ok=True)
-    temporary = root / f".{target.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    with FileLock(str(root / f".{target.name}.lock")):
+        if _cache_is_valid(target, preset, seed, settings):  # another process rendered it while this one waited
+            return target
+        return _render_into(target, preset, seed, progress)
+
+
+def _render_into(target: Path, preset, seed, progress) -> Path:
+    """Render into a temporary sibling of ``target``, then rename it into place (replacing a stale
+    render of another renderer version or other settings)."""
+    temporary = target.parent / f".{target.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         render_dataset(temporary, preset=preset, seed=seed, progress=progress)
         if target.exists():
-            if _cache_is_valid(target, preset, seed, settings):  # another process finished first
-                shutil.rmtree(temporary)
-                return target
             shutil.rmtree(target)
         os.replace(temporary, target)
     except BaseException:
