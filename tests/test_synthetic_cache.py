@@ -57,6 +57,10 @@ def test_ensure_rendered_renders_once_per_preset_and_seed(tmp_path, unit_preset)
     manifest["renderer_version"] = -1
     marker.write_text(json.dumps(manifest))
     assert ensure_rendered("unit", seed=0, cache_root=tmp_path) == first and calls == [0, 1, 0]
+    # and so is a damaged one
+    marker.write_text("{not json")
+    assert ensure_rendered("unit", seed=0, cache_root=tmp_path) == first and calls == [0, 1, 0, 0]
+    assert json.loads(marker.read_text())["seed"] == 0
 
 
 def test_an_interrupted_render_leaves_no_cache(tmp_path, unit_preset, monkeypatch):

@@ -278,6 +278,11 @@ def test_a_previous_render_is_replaced_and_a_foreign_folder_refused(tmp_path):
     with pytest.raises(C2FError, match="not empty"):
         render_dataset(foreign, **settings)
     assert (foreign / "notes.txt").read_text() == "keep me"
+    # a damaged manifest: the folder's scenes are unknown, so nothing is removed
+    (out / "synthetic.json").write_text('{"settings": {}}')
+    with pytest.raises(C2FError, match=r"synthetic\.json: not a readable synthetic render manifest.*remove .* by hand"):
+        render_dataset(out, **settings)
+    assert (out / "office_a").is_dir()
 
 
 @pytest.mark.parametrize(

@@ -37,7 +37,14 @@ import numpy as np
 from c2f.data.colmap import prepare_colmap, similarity_align
 from c2f.data.reconstruct import SMALL_IMAGE_MIN_INLIERS, parse_camera, reconstruct
 from c2f.data.sevenscenes import prepare_7scenes
-from c2f.data.synthetic import MANIFEST_FILE, RENDERER_VERSION, ensure_rendered, resolve_settings, scene_name
+from c2f.data.synthetic import (
+    MANIFEST_FILE,
+    RENDERER_VERSION,
+    ensure_rendered,
+    read_manifest,
+    resolve_settings,
+    scene_name,
+)
 from c2f.errors import C2FError
 from c2f.geometry import orientation_error_deg
 
@@ -61,10 +68,12 @@ def check_scene(
     described = {entry["name"]: entry for entry in json.loads((data_root / "scenes.json").read_text())["scenes"]}
     if scene not in described:
         raise C2FError(f"{data_root}: no scene '{scene}' (it has {', '.join(described)})")
-    manifest = data_root / MANIFEST_FILE
-    if not manifest.is_file():
-        raise C2FError(f"{manifest}: missing; the check reads a synthetic render's settings (python -m c2f synth)")
-    pattern = checked_frames(json.loads(manifest.read_text())["settings"])
+    manifest = read_manifest(data_root)
+    if manifest is None:
+        raise C2FError(
+            f"{data_root / MANIFEST_FILE}: missing; the check reads a synthetic render's settings (python -m c2f synth)"
+        )
+    pattern = checked_frames(manifest["settings"])
     start = time.perf_counter()
     summary = reconstruct(
         data_root / scene,

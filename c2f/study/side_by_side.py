@@ -28,7 +28,7 @@ from io import BytesIO
 from pathlib import Path
 
 from c2f.config import apply_overrides, load_preset
-from c2f.data.synthetic import MANIFEST_FILE, ensure_rendered
+from c2f.data.synthetic import ensure_rendered, read_manifest
 from c2f.errors import C2FError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -88,8 +88,8 @@ def compare_training_speed(
     render = Path(data) if data is not None else ensure_rendered(config.synthetic, seed=config.seed)
     if not (render / "train.csv").is_file():
         raise C2FError(f"{render}: no train.csv; --data takes a render (python -m c2f synth --out ...)")
-    manifest = render / MANIFEST_FILE
-    render_settings = json.loads(manifest.read_text())["settings"] if manifest.is_file() else None
+    manifest = read_manifest(render)
+    render_settings = manifest["settings"] if manifest is not None else None
     runs = {"before": [], "after": []}
     with tempfile.TemporaryDirectory(prefix="c2f-side-by-side-") as work:
         trees = {"before": export_revision(against, Path(work) / "before"), "after": REPO_ROOT}

@@ -22,7 +22,7 @@ from c2f.data.synthetic.layouts import MIN_WALKABLE, SCENE_KINDS, build_scene, s
 from c2f.data.synthetic.photometric import Photometric
 from c2f.data.synthetic.raycast import View, render_view
 from c2f.data.synthetic.scene import FACES, SIDES, Scene, SceneBuilder, Side, WalkSpace, walkable_fraction
-from c2f.data.synthetic.settings import MANIFEST_FILE, RENDERER_VERSION, SYNTH_PRESETS, resolve_settings
+from c2f.data.synthetic.settings import MANIFEST_FILE, RENDERER_VERSION, SYNTH_PRESETS, read_manifest, resolve_settings
 from c2f.data.synthetic.shadow import ShadowMap
 from c2f.data.synthetic.textures import TEXTURES
 from c2f.data.synthetic.trajectory import MAX_TURN_PER_FRAME, camera_trajectory, look_targets
@@ -63,6 +63,7 @@ __all__ = [
     "format_pose",
     "look_rotation",
     "look_targets",
+    "read_manifest",
     "render_dataset",
     "render_view",
     "resolve_settings",

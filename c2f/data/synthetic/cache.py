@@ -5,7 +5,6 @@
 settings and :data:`~c2f.data.synthetic.settings.RENDERER_VERSION`; otherwise it is rendered again.
 """
 
-import json
 import os
 import shutil
 import uuid
@@ -13,8 +12,9 @@ from pathlib import Path
 
 from filelock import FileLock
 
-from c2f.data.synthetic.settings import MANIFEST_FILE, render_manifest, resolve_settings
+from c2f.data.synthetic.settings import read_manifest, render_manifest, resolve_settings
 from c2f.data.synthetic.writer import render_dataset
+from c2f.errors import C2FError
 
 
 def default_cache_root() -> Path:
@@ -63,11 +63,8 @@ def _render_into(target: Path, preset, seed, progress) -> Path:
 
 
 def _cache_is_valid(folder: Path, preset, seed, settings) -> bool:
-    manifest = folder / MANIFEST_FILE
-    if not manifest.is_file():
-        return False
     try:
-        data = json.loads(manifest.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        manifest = read_manifest(folder)
+    except C2FError:  # a damaged render is rendered again
         return False
-    return data == render_manifest(preset, seed, settings, data.get("scene_names"))
+    return manifest is not None and manifest == render_manifest(preset, seed, settings, manifest["scene_names"])

@@ -5,6 +5,7 @@ names and :data:`RENDERER_VERSION`; the cache compares it to tell a usable rende
 """
 
 import json
+from pathlib import Path
 
 from c2f.data.synthetic.layouts import SCENE_KINDS
 from c2f.errors import C2FError
@@ -66,6 +67,22 @@ def render_manifest(preset, seed, settings, names) -> dict:
         "settings": settings,
         "scene_names": names,
     }
+
+
+def read_manifest(folder) -> dict | None:
+    """The :data:`MANIFEST_FILE` of the render in ``folder`` (what :func:`render_manifest` wrote);
+    None where the folder has none. One that cannot be read or lacks its settings and scene names
+    is a :class:`C2FError` naming the file."""
+    manifest = Path(folder) / MANIFEST_FILE
+    if not manifest.is_file():
+        return None
+    try:
+        content = json.loads(manifest.read_text(encoding="utf-8"))
+        if not isinstance(content.get("settings"), dict) or not isinstance(content.get("scene_names"), list):
+            raise ValueError
+    except (OSError, ValueError, AttributeError):
+        raise C2FError(f"{manifest}: not a readable synthetic render manifest (settings and scene_names)") from None
+    return content
 
 
 def resolve_settings(

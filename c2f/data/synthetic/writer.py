@@ -13,7 +13,6 @@ Kinect's is noisy and from another viewpoint); images are small; scenes are boxe
 """
 
 import functools
-import json
 import multiprocessing
 import os
 import shutil
@@ -33,7 +32,7 @@ from c2f.data.synthetic.photometric import Photometric
 from c2f.data.synthetic.raycast import render_view
 from c2f.data.synthetic.scene import Scene
 from c2f.data.synthetic.seeding import LOOK_TARGETS, PHOTOMETRIC, SENSOR_NOISE, TEST_SPLIT, WALK, keyed_rng
-from c2f.data.synthetic.settings import MANIFEST_FILE, render_manifest, resolve_settings
+from c2f.data.synthetic.settings import MANIFEST_FILE, read_manifest, render_manifest, resolve_settings
 from c2f.data.synthetic.trajectory import camera_trajectory, look_targets
 from c2f.errors import C2FError
 from c2f.files import write_json
@@ -272,17 +271,15 @@ def _clear_previous_render(out: Path) -> None:
     entries = list(out.iterdir())
     if not entries:
         return
-    manifest = out / MANIFEST_FILE
-    if not manifest.is_file():
+    try:
+        previous = read_manifest(out)
+    except C2FError as error:
+        raise C2FError(f"{error}: a previous render's; remove {out} by hand") from None
+    if previous is None:
         raise C2FError(
             f"{out}: folder is not empty and holds no synthetic render ({MANIFEST_FILE}); choose a new or empty folder"
         )
-    try:
-        previous = json.loads(manifest.read_text(encoding="utf-8"))
-        names = list(previous["scene_names"])
-    except (OSError, ValueError, KeyError, TypeError):
-        raise C2FError(f"{manifest}: unreadable manifest of a previous render; remove {out} by hand") from None
-    for name in names:
+    for name in previous["scene_names"]:
         if (out / name).is_dir():
             shutil.rmtree(out / name)
     for file in ("camera.json", "scenes.json", "train.csv", "test.csv", MANIFEST_FILE):
