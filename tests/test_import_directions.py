@@ -12,7 +12,7 @@ from conftest import REPO_ROOT
 # Lowest first. A module may import modules of lower layers, and of its own layer when both sit
 # in the same package (the renderer's files, the engine's, the studies').
 LAYERS = (
-    ("c2f", "c2f.errors", "c2f.files", "c2f.geometry"),
+    ("c2f", "c2f.errors", "c2f.files", "c2f.geometry", "c2f.pool"),
     ("c2f.config", "c2f.checkpoint", "c2f.data", "c2f.data.*", "c2f.depthwise", "c2f.pointwise"),
     ("c2f.backbone", "c2f.transformer", "c2f.loss", "c2f.clustering"),
     ("c2f.model",),

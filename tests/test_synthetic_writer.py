@@ -27,9 +27,9 @@ from c2f.data.synthetic import (
     render_view,
     to_uint8,
 )
-from c2f.data.synthetic.writer import main_runs_again
 from c2f.errors import C2FError
 from c2f.geometry import matrix_to_quaternion, quaternion_to_matrix
+from c2f.pool import main_runs_again
 
 SMALL = dict(preset="tiny", num_scenes=2, sequences=2, frames=4, width=64, height=48, photometric=False)
 

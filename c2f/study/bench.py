@@ -112,11 +112,17 @@ def machine_info(rates) -> dict:
 
 
 def matmul_rate(dtype=torch.float32, size: int = 1024, seconds: float = 0.5) -> float:
-    """Measured dense matrix-multiply rate in GFLOP/s for ``dtype`` on the current threads."""
+    """Measured dense matrix-multiply rate in GFLOP/s for ``dtype`` on the current threads: products
+    for ``seconds`` after up to three warm-up products. The warm-up stops after the first one that
+    takes longer than a fifth of ``seconds``: on a CPU that emulates bf16 one product takes about
+    2.5 s, and three of them were most of the runtime tests' time."""
     a = torch.randn(size, size).to(dtype)
     b = torch.randn(size, size).to(dtype)
     for _ in range(3):
+        start = time.perf_counter()
         a @ b
+        if time.perf_counter() - start > seconds / 5:
+            break
     runs, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         a @ b

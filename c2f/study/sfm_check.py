@@ -47,6 +47,7 @@ from c2f.data.synthetic import (
 )
 from c2f.errors import C2FError
 from c2f.geometry import orientation_error_deg
+from c2f.pool import InProcess, process_pool
 
 #: The share of a scene's frames that must register.
 MIN_REGISTERED = 0.8
@@ -134,18 +135,25 @@ def sfm_check(
     preset: str = "tiny", seed: int = 0, scenes=None, num_threads: int = DETERMINISTIC_THREADS, log=print
 ) -> dict:
     """:func:`check_scene` for every scene (or those named in ``scenes``) of a preset's render
-    (rendered into the cache if needed); COLMAP's files go to a temporary folder."""
+    (rendered into the cache if needed); COLMAP's files go to a temporary folder. With one COLMAP
+    thread the scenes are checked side by side in worker processes (:mod:`c2f.pool`), one a core."""
     names = [scene_name(kind, index) for index, kind in enumerate(resolve_settings(preset)["scenes"])]
     unknown = sorted(set(scenes or ()) - set(names))
     if unknown:  # before anything is rendered
         raise C2FError(f"no scene {', '.join(unknown)} in the {preset} preset (it has {', '.join(names)})")
     data_root = ensure_rendered(preset, seed, progress=log is not None)
+    checked = list(scenes or names)
+    # one COLMAP thread a scene (the count that repeats exactly) leaves the other cores to the
+    # other scenes: one worker process a core; COLMAP's own threads get the machine to themselves
+    workers = None if num_threads == DETERMINISTIC_THREADS else 1
     rows = []
-    with tempfile.TemporaryDirectory(prefix="c2f-sfm-") as work_dir:
-        for scene in scenes or names:
-            rows.append(check_scene(data_root, scene, work_dir, seed=seed, num_threads=num_threads, log=log))
+    with tempfile.TemporaryDirectory(prefix="c2f-sfm-") as work_dir, process_pool(workers, len(checked)) as pool:
+        job_log = log if isinstance(pool, InProcess) else None  # workers' progress bars would interleave
+        jobs = [(str(data_root), scene, work_dir, seed, num_threads, job_log) for scene in checked]
+        for row in pool.map(_check_scene_job, jobs):
+            rows.append(row)
             if log is not None:
-                log(format_row(rows[-1]))
+                log(format_row(row))
     return {
         "preset": preset,
         "seed": seed,
@@ -156,6 +164,11 @@ def sfm_check(
         "scenes": rows,
         "passes": all(row["passes"] for row in rows),
     }
+
+
+def _check_scene_job(job) -> dict:
+    data_root, scene, work_dir, seed, num_threads, log = job
+    return check_scene(data_root, scene, work_dir, seed=seed, num_threads=num_threads, log=log)
 
 
 def format_row(row: dict) -> str:

@@ -13,11 +13,7 @@ Kinect's is noisy and from another viewpoint); images are small; scenes are boxe
 """
 
 import functools
-import multiprocessing
-import os
 import shutil
-import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -36,6 +32,7 @@ from c2f.data.synthetic.settings import MANIFEST_FILE, read_manifest, render_man
 from c2f.data.synthetic.trajectory import camera_trajectory, look_targets
 from c2f.errors import C2FError
 from c2f.files import write_json
+from c2f.pool import process_pool
 
 #: Largest depth a 16-bit millimetre PNG can hold; 65535 marks "no depth".
 INVALID_DEPTH = 65535
@@ -117,51 +114,12 @@ def render_dataset(
     return out
 
 
-class _InProcess:
-    """What :func:`_walk_pool` gives for one worker: ``map`` in this process."""
-
-    def map(self, function, jobs):
-        return map(function, jobs)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-
 def _walk_pool(workers, walks: int, pixels: int):
-    """A process pool of ``workers``, at most one a walk. By default one a usable core for a render
-    of at least :data:`PARALLEL_FROM_PIXELS` pixels in all, else this process alone; this process
-    alone too where a worker would run the caller's script again (:func:`main_runs_again`)."""
-    if workers is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-        workers = cores if pixels >= PARALLEL_FROM_PIXELS and not main_runs_again() else 1
-    workers = max(1, min(int(workers), walks))
-    if workers == 1:
-        return _InProcess()
-    # spawn, not fork: the caller may hold torch's thread pools (a notebook kernel, a test run)
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-
-
-def main_runs_again(main=None) -> bool:
-    """Whether a spawned worker would run the main module's top level again: a script (or a module
-    run with ``python -m``, not a package's ``__main__``) with no ``if __name__ == "__main__"`` in
-    its source. Spawn imports such a main module in every worker, so a script that renders at its
-    top level would render again there (and its workers would fail to start); a notebook kernel,
-    ``python -c``, ``python -m c2f`` and a guarded script (pytest's) are safe."""
-    main = sys.modules.get("__main__") if main is None else main
-    spec_name = getattr(getattr(main, "__spec__", None), "name", None)
-    if spec_name is not None and (spec_name == "__main__" or spec_name.endswith(".__main__")):
-        return False
-    path = getattr(main, "__file__", None)
-    if path is None or Path(path).stem == "ipython":  # spawn skips these too
-        return False
-    try:
-        source = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError:
-        return True
-    return "__main__" not in source
+    """:func:`c2f.pool.process_pool` for the walks: by default one worker a usable core for a render
+    of at least :data:`PARALLEL_FROM_PIXELS` pixels in all, else this process alone."""
+    if workers is None and pixels < PARALLEL_FROM_PIXELS:
+        workers = 1
+    return process_pool(workers, walks)
 
 
 @functools.lru_cache(maxsize=4)
