@@ -131,7 +131,9 @@ def test_demo_trains_evaluates_and_plots_once_per_run_folder(tmp_path, monkeypat
         assert image is not None and min(image.shape[:2]) > 100, name
     again = run_cli("demo", "--out", out, *settings)  # seed 0 this time: refused before anything is rendered
     one_line_error(again, f"{out / 'last.pt'} exists")
-    assert sorted(path.name for path in (tmp_path / "cache").iterdir()) == ["synthetic-demo-test-seed1"]
+    # seed 1's render and its lock file (c2f.data.synthetic.cache); nothing of seed 0's, not even a lock
+    cached = sorted(path.name for path in (tmp_path / "cache").iterdir())
+    assert cached == [".synthetic-demo-test-seed1.lock", "synthetic-demo-test-seed1"]
 
 
 # ---------------------------------------------------------------------- export

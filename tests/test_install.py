@@ -36,3 +36,15 @@ def test_every_optional_import_names_the_extra_that_installs_it():
         assert package in pins(extras[extra]), (package, extra)
     core = pins(tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"]["dependencies"])
     assert not set(EXTRAS) & set(core)  # an optional package is not in the core
+
+
+def test_ci_runs_the_readme_test_command_with_only_the_strict_switches_added():
+    readme = (REPO_ROOT / "README.md").read_text()
+    tests_section = readme[readme.index("\n## Tests\n") :]
+    command = re.search(r"```bash\n(.+?)\n```", tests_section, re.S).group(1).strip()
+    ci_lines = [line for line in (REPO_ROOT / ".ci" / "run").read_text().splitlines() if "pytest" in line]
+    assert len(ci_lines) == 1, ci_lines
+    switches = ci_lines[0].split()
+    strict = [word for word in switches if word.startswith("C2F_REQUIRE_")]
+    assert sorted(strict) == ["C2F_REQUIRE_EXTRAS=1", "C2F_REQUIRE_SHARED=1"]
+    assert " ".join(word for word in switches if word not in strict) == command

@@ -113,8 +113,10 @@ def _runtime_study(
 ) -> dict:
     torch.manual_seed(0)
     # the best of three: a floor is what the machine can do at its best (single measurements of a
-    # shared machine's rate were seen to swing 95-177 GFLOP/s)
-    rates = {f"{name}_gflops": max(matmul_rate(dtype) for _ in range(3)) for name, dtype in DTYPES.items()}
+    # shared machine's rate were seen to swing 95-177 GFLOP/s); one of emulated bf16, whose product
+    # takes seconds and whose rate only says how far that path is from a native one
+    tries = {name: 3 if name == "fp32" or bf16_supported("cpu") else 1 for name in DTYPES}
+    rates = {f"{name}_gflops": max(matmul_rate(dtype) for _ in range(tries[name])) for name, dtype in DTYPES.items()}
     model = paper_model(layers, scenes)
     images = torch.randn(1, 3, image_size, image_size)
     # int8 calibration of the timing model: its activation ranges, not its accuracy, matter here
