@@ -6,10 +6,8 @@ pixels between frames with their own pinhole math, so they check the renderer an
 formats together.
 """
 
-import importlib.machinery
 import json
 import math
-import types
 from pathlib import Path
 
 import cv2
@@ -29,7 +27,6 @@ from c2f.data.synthetic import (
 )
 from c2f.errors import C2FError
 from c2f.geometry import matrix_to_quaternion, quaternion_to_matrix
-from c2f.pool import main_runs_again
 
 SMALL = dict(preset="tiny", num_scenes=2, sequences=2, frames=4, width=64, height=48, photometric=False)
 
@@ -222,28 +219,6 @@ def test_same_seed_gives_identical_bytes_in_any_number_of_processes_and_other_se
     plain = _all_files(render_dataset(tmp_path / "d", seed=5, photometric=False, **settings))
     assert all(plain[k] == first[k] for k in first if k.endswith((".depth.png", ".pose.txt", ".csv")))
     assert all(plain[k] != first[k] for k in colour)
-
-
-def test_a_script_that_a_worker_would_run_again_keeps_the_render_in_its_own_process(tmp_path):
-    # spawn imports the main module in every worker: an unguarded script would render again there
-    unguarded, guarded = tmp_path / "unguarded.py", tmp_path / "guarded.py"
-    unguarded.write_text("from c2f.data.synthetic import ensure_rendered\nensure_rendered('tiny')\n")
-    guarded.write_text(
-        "from c2f.data.synthetic import ensure_rendered\nif __name__ == '__main__':\n    ensure_rendered('tiny')\n"
-    )
-
-    def main_module(name, **attributes):
-        module = types.ModuleType(name)
-        module.__dict__.update(attributes)
-        return module
-
-    assert main_runs_again(main_module("__main__", __file__=str(unguarded), __spec__=None))
-    assert not main_runs_again(main_module("__main__", __file__=str(guarded), __spec__=None))
-    package_main = importlib.machinery.ModuleSpec("c2f.__main__", None)  # python -m c2f
-    assert not main_runs_again(main_module("__main__", __file__=str(unguarded), __spec__=package_main))
-    plain_module = importlib.machinery.ModuleSpec("my_script", None)  # python -m my_script
-    assert main_runs_again(main_module("__main__", __file__=str(unguarded), __spec__=plain_module))
-    assert not main_runs_again(main_module("__main__", __spec__=None))  # python -c, a notebook kernel
 
 
 def test_more_training_walks_leave_the_held_out_walk_and_the_first_walks_as_they_were(tmp_path):

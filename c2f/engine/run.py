@@ -42,6 +42,7 @@ from c2f.errors import C2FError
 from c2f.files import write_json
 from c2f.loss import C2FLoss
 from c2f.model import C2FMSTransformer, model_from_checkpoint
+from c2f.pool import usable_cores
 
 
 class TrainingModule(nn.Module):
@@ -249,7 +250,7 @@ def default_workers(device: torch.device) -> int:
     need the cores), else the cores this process may use, less one for itself, at most 8."""
     if device.type != "cuda":
         return 0
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = usable_cores()
     processes = int(os.environ.get("LOCAL_WORLD_SIZE", 1))
     return max(0, min(8, cores // processes - 1))
 
